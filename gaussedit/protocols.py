@@ -33,6 +33,30 @@ from gaussedit.cameras.camera import Cameras
 
 RENDER_MODES = ("RGB", "D", "ED", "RGB+D", "RGB+ED")
 
+SCENE_CONTEXT_KEYS: dict[str, str] = {
+    "object_center": "(3,) float tensor: centre of the edit's region of interest (ROI), world coordinates",
+    "object_half_extents": "(3,) float tensor: the ROI's half sizes along its own axes (scene units)",
+    "object_rotation": "(3, 3) float tensor: the ROI's local-to-world rotation; its columns are the ROI's local "
+    "x, y, z axes in world coordinates (identity for an axis-aligned box or a sphere)",
+    "up_axis": 'str: the world up axis of the view samplers ("+z", "-z", "+y", "-y", "+x" or "-x"); '
+    "elevations are measured from the plane normal to it",
+    "background_color": "(3,) float tensor in [0, 1]: the solid background behind the renders; local steps, and "
+    "global steps without edit.scene_context (mocks)",
+    "background_images": "(B, H, W, 3) float tensor in [0, 1]: global steps with edit.scene_context: renders of "
+    "the untouched Gaussians alone from the same cameras (mocks)",
+    "background_depths": "(B, H, W, 1) float tensor: their expected depth, 0 where they cover under half a pixel "
+    "(mocks)",
+}
+"""The keys of the ``context`` dict the edit engine passes to :class:`Guidance` and on to :class:`Denoiser`.
+
+The first four are the **scene frame**, present on every step: camera-conditioned models use it to express the
+cameras relative to the object (e.g. an MVDream plugin measures azimuth and elevation around ``object_center``
+with ``up_axis`` as up). The ``background_*`` keys are scene facts for the mock denoisers, which composite their
+target over them; real models ignore them. Per-sample tensors keep the batch size B (classifier-free guidance
+doubles the denoiser's batch; a model that uses them tiles them). Consumers must skip keys they do not know and
+must not assume every value is a tensor (``up_axis`` is a string).
+"""
+
 
 @runtime_checkable
 class Renderer(Protocol):
@@ -103,6 +127,9 @@ class Guidance(Protocol):
     Attributes:
         multiview: True when the guidance uses the camera poses (an MVDream-like model); the engine then passes
             cameras of one consistent batch, and may choose to alternate this guidance with a single-view one.
+        frames: optional (read with ``getattr(guidance, "frames", 1)``): the number of consecutive images that
+            form one sample of the underlying model (MVDream: 4 views of one object); the engine refuses a batch
+            size that is not a multiple of it.
     """
 
     multiview: bool
@@ -125,7 +152,9 @@ class Guidance(Protocol):
             cameras: the B cameras the images were rendered from.
             timestep_range: (lo, hi) fractions of the model's training timesteps to sample from.
             generator: seeded generator; the only source of randomness.
-            context: optional scene facts for guidances that need them (e.g. the ROI for the mock denoisers).
+            context: scene facts (keys in :data:`SCENE_CONTEXT_KEYS`): the scene frame (ROI centre, half
+                extents, rotation, up axis), which camera-conditioned models use to express the cameras relative
+                to the object, and the mocks' backgrounds. Unknown keys must be ignored.
 
         Returns:
             A dict of scalar tensors. Keys starting with ``loss_`` are summed (with config weights) into the
@@ -176,7 +205,10 @@ class Denoiser(Protocol):
             timesteps: (B,) int64 training timesteps in [0, num_train_timesteps).
             conditioning: (B, ...) output of the model's :class:`TextEncoder`.
             cameras: the B cameras, for camera-conditioned (multi-view) models.
-            context: optional scene facts (ROI ...) for mock denoisers; real models ignore it.
+            context: the guidance's scene facts, unchanged (:data:`SCENE_CONTEXT_KEYS`): camera-conditioned
+                models use the scene frame (``object_center``, ``object_rotation``, ``up_axis``) to express the
+                cameras relative to the object; the ``background_*`` keys are for the mocks. Per-sample tensors
+                have the guidance's batch size, which divides B.
 
         Returns:
             (B, c, h, w) predicted noise ε.
@@ -198,6 +230,8 @@ class DiffusionModel:
             (beta range and spacing).
         multiview: camera-conditioned (MVDream-like).
         name: for logs and run reports.
+        frames: number of consecutive images that form one sample and share one timestep (MVDream: 4 views of
+            one object); SDS needs a batch that is a multiple of it. 1 for single-image models.
     """
 
     denoiser: Denoiser
@@ -208,6 +242,7 @@ class DiffusionModel:
     schedule: dict[str, Any] = field(default_factory=dict)
     multiview: bool = False
     name: str = "model"
+    frames: int = 1
 
 
 @dataclass

@@ -6,7 +6,8 @@
   models in text or binary (:func:`read_colmap_model`, :func:`load_colmap`), and :func:`load_cameras`, which
   dispatches on the path.
 * Orbits: :class:`OrbitViewSampler` (random training views, entry point ``orbit``) and :func:`orbit_views`
-  (evenly spaced previews).
+  (evenly spaced previews); :class:`RingViewSampler` (rings of evenly spaced views for multi-view models,
+  entry point ``ring``).
 
 See ``docs/cameras.md``.
 """
@@ -30,6 +31,7 @@ from gaussedit.cameras.colmap import (
 )
 from gaussedit.cameras.nerf import load_nerf_dataset, load_nerf_transforms, opengl_c2w_to_opencv_viewmat
 from gaussedit.cameras.orbit import OrbitConfig, OrbitViewSampler, orbit_views
+from gaussedit.cameras.ring import RingConfig, RingViewSampler
 from gaussedit.cameras.rotations import quaternion_to_rotation_matrix, rotation_matrix_to_quaternion
 from gaussedit.cameras.views import CameraSet, View, batch_views, group_views_by_size
 from gaussedit.errors import CameraFormatError
@@ -80,6 +82,8 @@ __all__ = [
     "ColmapPoints",
     "OrbitConfig",
     "OrbitViewSampler",
+    "RingConfig",
+    "RingViewSampler",
     "View",
     "batch_views",
     "find_colmap_model",

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -95,37 +96,81 @@ class OrbitConfig:
     center_jitter: float = 0.0
 
 
-def validate_orbit_config(config: OrbitConfig) -> None:
-    """Raise :class:`ConfigError` (one line, naming the field) for an unusable config."""
-    checks = {
-        "radius_range": (config.radius_range, 0.0, math.inf, False),
-        "elevation_range_deg": (config.elevation_range_deg, -90.0, 90.0, True),
-        "azimuth_range_deg": (config.azimuth_range_deg, -math.inf, math.inf, True),
-        "fov_range_deg": (config.fov_range_deg, 0.0, 180.0, False),
-    }
-    for name, (rng, lo, hi, closed) in checks.items():
+RANGE_BOUNDS: dict[str, tuple[float, float, bool]] = {
+    "radius_range": (0.0, math.inf, False),
+    "elevation_range_deg": (-90.0, 90.0, True),
+    "azimuth_range_deg": (-math.inf, math.inf, True),
+    "fov_range_deg": (0.0, 180.0, False),
+}
+"""Range fields of the orbit-style samplers -> (low bound, high bound, bounds included)."""
+
+
+def validate_camera_config(config: Any, label: str) -> None:
+    """Checks shared by the orbit-style samplers: each :data:`RANGE_BOUNDS` field the config has, ``width``,
+    ``height`` and ``up_axis``. Raises :class:`ConfigError` (one line, ``label`` and the field) on the first."""
+    for name, (lo, hi, closed) in RANGE_BOUNDS.items():
+        if not hasattr(config, name):
+            continue
+        rng = getattr(config, name)
         try:
             a, b = (float(v) for v in rng)
         except (TypeError, ValueError):
-            raise ConfigError(f"orbit {name} is {rng!r}; expected two numbers [low, high]") from None
+            raise ConfigError(f"{label} {name} is {rng!r}; expected two numbers [low, high]") from None
         inside = all((lo <= v <= hi) if closed else (lo < v < hi) for v in (a, b))
         if not (math.isfinite(a) and math.isfinite(b)) or a > b or not inside:
             bounds = f"[{lo:g}, {hi:g}]" if closed else f"({lo:g}, {hi:g})"
-            raise ConfigError(f"orbit {name} is {list(rng)}; expected low <= high, both in {bounds}")
+            raise ConfigError(f"{label} {name} is {list(rng)}; expected low <= high, both in {bounds}")
     if int(config.width) <= 0 or int(config.height) <= 0:
-        raise ConfigError(f"orbit image size {config.width}x{config.height} must be positive")
+        raise ConfigError(f"{label} image size {config.width}x{config.height} must be positive")
     if config.up_axis not in UP_AXES:
-        raise ConfigError(f"orbit up_axis {config.up_axis!r} is not valid; expected one of {', '.join(UP_AXES)}")
+        raise ConfigError(f"{label} up_axis {config.up_axis!r} is not valid; expected one of {', '.join(UP_AXES)}")
+
+
+def validate_orbit_config(config: OrbitConfig) -> None:
+    """Raise :class:`ConfigError` (one line, naming the field) for an unusable config."""
+    validate_camera_config(config, "orbit")
     if not (math.isfinite(config.center_jitter) and config.center_jitter >= 0):
         raise ConfigError(f"orbit center_jitter is {config.center_jitter}; expected a number >= 0")
 
 
-def _lerp(u: Tensor, rng: Sequence[float]) -> Tensor:
+def lerp_range(u: Tensor, rng: Sequence[float]) -> Tensor:
+    """``low + u (high − low)``: uniform draws u in [0, 1) mapped onto a [low, high] range, same shape and dtype."""
     return float(rng[0]) + u * (float(rng[1]) - float(rng[0]))
 
 
-def _output_dtype(center: Tensor) -> torch.dtype:
+def output_dtype(center: Tensor) -> torch.dtype:
+    """The dtype of sampled cameras: the centre's floating dtype, else float32."""
     return center.dtype if center.is_floating_point() else torch.float32
+
+
+def orbit_cameras(
+    target: Tensor,
+    radius: Tensor,
+    elevation_deg: Tensor,
+    azimuth_deg: Tensor,
+    fov_deg: Tensor,
+    *,
+    width: int,
+    height: int,
+    up_axis: str,
+) -> Cameras:
+    """Cameras at spherical coordinates around ``target``, looking at it, image up towards world up.
+
+    Args:
+        target: (3,), (1, 3) or (C, 3) float64 look-at points (the orbit centres).
+        radius, elevation_deg, azimuth_deg, fov_deg: (C,) float64 distance, angles and horizontal field of view
+            (see the module docstring).
+        width, height: image size in pixels.
+        up_axis: world up axis.
+
+    Returns:
+        C float64 CPU cameras (callers move them to their device and dtype).
+    """
+    eyes = orbit_eyes(target, radius, elevation_deg, azimuth_deg, up_axis)
+    up, _, _ = orbit_basis(up_axis)
+    viewmats = look_at(eyes, target, up)
+    Ks = intrinsics_from_fov(fov_deg, int(width), int(height), dtype=torch.float64)
+    return Cameras(viewmats, Ks, int(width), int(height))
 
 
 class OrbitViewSampler:
@@ -154,20 +199,19 @@ class OrbitViewSampler:
         if not (math.isfinite(radius_scale) and radius_scale > 0):
             raise ConfigError(f"radius_scale is {radius_scale}; expected a positive scene size")
         center_t = torch.as_tensor(center)
-        out_dtype, device = _output_dtype(center_t), center_t.device
+        out_dtype, device = output_dtype(center_t), center_t.device
         u = torch.rand(batch, 7, generator=generator, dtype=torch.float64, device=generator.device).cpu()
-        radius = _lerp(u[:, 0], cfg.radius_range) * radius_scale
-        elevation = _lerp(u[:, 1], cfg.elevation_range_deg)
-        azimuth = _lerp(u[:, 2], cfg.azimuth_range_deg)
-        fov = _lerp(u[:, 3], cfg.fov_range_deg)
+        radius = lerp_range(u[:, 0], cfg.radius_range) * radius_scale
+        elevation = lerp_range(u[:, 1], cfg.elevation_range_deg)
+        azimuth = lerp_range(u[:, 2], cfg.azimuth_range_deg)
+        fov = lerp_range(u[:, 3], cfg.fov_range_deg)
         target = center_t.detach().cpu().to(torch.float64).reshape(1, 3) + (
             (2 * u[:, 4:7] - 1) * cfg.center_jitter * radius_scale
         )
-        eyes = orbit_eyes(target, radius, elevation, azimuth, cfg.up_axis)
-        up, _, _ = orbit_basis(cfg.up_axis)
-        viewmats = look_at(eyes, target, up)
-        Ks = intrinsics_from_fov(fov, int(cfg.width), int(cfg.height), dtype=torch.float64)
-        return Cameras(viewmats, Ks, int(cfg.width), int(cfg.height)).to(device, out_dtype)
+        cams = orbit_cameras(
+            target, radius, elevation, azimuth, fov, width=cfg.width, height=cfg.height, up_axis=cfg.up_axis
+        )
+        return cams.to(device, out_dtype)
 
 
 def orbit_views(
@@ -200,17 +244,14 @@ def orbit_views(
     if width <= 0 or height <= 0:
         raise ConfigError(f"orbit image size {width}x{height} must be positive")
     center_t = torch.as_tensor(center)
-    out_dtype, device = _output_dtype(center_t), center_t.device
+    out_dtype, device = output_dtype(center_t), center_t.device
     target = center_t.detach().cpu().to(torch.float64).reshape(1, 3)
     azimuth = azimuth_start_deg + 360.0 * torch.arange(n, dtype=torch.float64) / n
-    eyes = orbit_eyes(
-        target, torch.full((n,), float(radius), dtype=torch.float64),
-        torch.full((n,), float(elevation_deg), dtype=torch.float64), azimuth, up_axis,
-    )  # fmt: skip
-    up, _, _ = orbit_basis(up_axis)
-    viewmats = look_at(eyes, target.expand(n, 3), up)
-    Ks = intrinsics_from_fov(torch.full((n,), float(fov_deg), dtype=torch.float64), width, height, dtype=torch.float64)
-    return Cameras(viewmats, Ks, int(width), int(height)).to(device, out_dtype)
+    full = [torch.full((n,), float(v), dtype=torch.float64) for v in (radius, elevation_deg, fov_deg)]
+    cams = orbit_cameras(
+        target, full[0], full[1], azimuth, full[2], width=width, height=height, up_axis=up_axis
+    )
+    return cams.to(device, out_dtype)
 
 
 SPEC = ComponentSpec(

@@ -12,6 +12,7 @@ Top-level keys of a pipeline file and the dataclass that validates each (all str
     [guidance]      name = "sds" ...            # ComponentRef, kind "guidance" (the primary guidance)
     [regularizer]   name = "sds" ...            # optional ComponentRef, kind "guidance" (category-guided)
     [view_sampler]  name = "orbit" ...          # ComponentRef, kind "view_sampler"
+    [regularizer_views] name = "ring" ...       # optional ComponentRef, kind "view_sampler" (regulariser steps)
     [init]          ...                         # InitConfig (gaussedit.edit.initialize)
     [prompt]        ...                         # PromptConfig
     [edit]          ...                         # EditConfig (+ [edit.lr], [edit.timesteps], [edit.regularizer],
@@ -33,7 +34,7 @@ from gaussedit.config import ComponentRef, load_pipeline_mapping, normalize_comp
 from gaussedit.edit.initialize import InitConfig, validate_init_config
 from gaussedit.errors import ConfigError
 
-COMPONENT_KEYS = ("renderer", "guidance", "regularizer", "view_sampler")
+COMPONENT_KEYS = ("renderer", "guidance", "regularizer", "view_sampler", "regularizer_views")
 """Top-level sections that name a component (``name`` + parameters)."""
 
 # Nested tables reject unknown keys even where the strict key check cannot see them (inside ``X | None``).
@@ -101,6 +102,8 @@ class RegularizerSchedule:
         view: which renders the regulariser sees: ``"local"`` (G_e alone, around the ROI, as an object-centric
             multi-view model expects), ``"global"`` (the whole scene) or ``"adaptive"`` (the same
             local/global draw as the primary guidance).
+        resolution: (width, height) of the regulariser's renders (e.g. [256, 256] for MVDream); None: the same
+            as ``edit.resolution``.
     """
 
     __pydantic_config__ = _FORBID_EXTRA
@@ -112,6 +115,7 @@ class RegularizerSchedule:
     start: int = 0
     stop: int | None = None
     view: Literal["local", "global", "adaptive"] = "local"
+    resolution: tuple[int, int] | None = None
 
 
 @dataclass
@@ -282,7 +286,11 @@ class EvaluationConfig:
 
 @dataclass
 class EditPipelineConfig:
-    """A whole edit pipeline (see the module docstring for the file layout)."""
+    """A whole edit pipeline (see the module docstring for the file layout).
+
+    ``regularizer_views`` is the view sampler of the iterations where the regulariser runs (e.g. ``ring`` for an
+    MVDream-like model); None: those iterations use ``view_sampler`` too.
+    """
 
     __pydantic_config__ = _FORBID_EXTRA
 
@@ -294,6 +302,7 @@ class EditPipelineConfig:
     roi: str | dict[str, Any] | None = None
     regularizer: ComponentRef | None = None
     view_sampler: ComponentRef = field(default_factory=lambda: ComponentRef("orbit"))
+    regularizer_views: ComponentRef | None = None
     init: InitConfig = field(default_factory=InitConfig)
     prompt: PromptConfig = field(default_factory=PromptConfig)
     edit: EditConfig = field(default_factory=EditConfig)
@@ -417,6 +426,9 @@ def check_edit_config(config: EditPipelineConfig, label: str = "pipeline") -> No
         _fail(label, "edit.regularizer.probability", f"is a probability in [0, 1], got {r.probability}")
     if any(not 0 <= a < b for a, b in r.windows):
         _fail(label, "edit.regularizer.windows", f"each window is [begin, end) with 0 <= begin < end, got {r.windows}")
+    if r.resolution is not None and min(r.resolution) < 8:
+        _fail(label, "edit.regularizer.resolution", f"(width, height) must be at least 8 pixels each, got "
+              f"{list(r.resolution)}; or null for edit.resolution")  # fmt: skip
     if e.checkpoint_every < 0 or e.keep_checkpoints < 1:
         _fail(label, "edit.checkpoint_every", "must be >= 0 and edit.keep_checkpoints >= 1")
     if e.views.local_radius_factor <= 0 or e.views.global_radius_factor <= 0:

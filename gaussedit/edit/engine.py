@@ -5,8 +5,9 @@ Data flow of :func:`run_edit`::
     scene --ROI--> G_in, G_n --initialize--> G_e (the only parameters), G_n (constant)
     loop i = 0 .. iterations-1, with the generator of iteration i (gaussedit.edit.schedule):
         r ~ U[0,1]; local if r < p else global; regulariser or primary guidance by the schedule
-        cameras from the view sampler: around the ROI (local) or around the ROI at a larger distance / the
-            scene (global)
+        cameras from the view sampler (regulariser steps: [regularizer_views] when set, at
+            edit.regularizer.resolution when set; gaussedit.edit.views): around the ROI (local) or around the
+            ROI at a larger distance / the scene (global)
         render G_e alone over a solid background (local) or G_all = G_n ⊕ G_e (global)
         loss terms from the guidance (SDS) with the step's prompt, timestep range and context
         Adam step on G_e (one parameter group per attribute); optional densify/prune of G_e
@@ -31,7 +32,7 @@ import signal
 import threading
 import time
 from collections import defaultdict
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator, Mapping
 
@@ -49,6 +50,7 @@ from gaussedit.edit.prompting import build_prompts
 from gaussedit.edit.report import REPORT_VERSION, software_versions, write_json
 from gaussedit.edit.roi import ROI, parse_roi, roi_from_mapping, split_scene
 from gaussedit.edit.schedule import STREAM_INIT, iteration_generator, make_generator, plan_step
+from gaussedit.edit.views import check_view_setup, sampler_up_axis, step_views
 from gaussedit.errors import ConfigError, GaussEditError, PluginError
 from gaussedit.registry import BuildContext, Registry
 from gaussedit.scene.gaussians import TENSOR_FIELDS, Gaussians
@@ -234,6 +236,7 @@ class EditEngine:
             "object_center": self.roi.center.to(self.device, self.dtype),
             "object_half_extents": self.roi.half_extents.to(self.device, self.dtype),
             "object_rotation": self.roi.rotation.to(self.device, self.dtype),
+            "up_axis": self.up_axis,
         }
         self.background = torch.tensor(config.edit.background, device=self.device, dtype=self.dtype)
         self._set_params(init.edited)
@@ -259,6 +262,13 @@ class EditEngine:
         self.view_sampler = reg.create(
             "view_sampler", cfg.view_sampler.name, cfg.view_sampler.params, ctx, where="view_sampler"
         )
+        self.regularizer_views = None
+        if (views := cfg.regularizer_views) is not None:
+            self.regularizer_views = reg.create(
+                "view_sampler", views.name, views.params, ctx, where="regularizer_views"
+            )
+        check_view_setup(cfg, guidance=self.guidance, regularizer=self.regularizer, view_sampler=self.view_sampler,
+                         regularizer_views=self.regularizer_views)  # fmt: skip
 
     @property
     def n_edit(self) -> int:
@@ -291,7 +301,8 @@ class EditEngine:
 
     @property
     def up_axis(self) -> str:
-        return str(getattr(getattr(self.view_sampler, "config", None), "up_axis", "+z"))
+        """The scene's up axis, as the view sampler declares it (context key ``up_axis``)."""
+        return sampler_up_axis(self.view_sampler)
 
     # ------------------------------------------------------------------ rendering
     def _edit_act(self) -> dict[str, Tensor]:
@@ -334,8 +345,9 @@ class EditEngine:
         center, extent = robust_bounds(self.input_scene)
         return center.to(self.dtype), max(float(extent.norm()) / 2, 1e-6)
 
-    def cameras_for(self, mode: str, generator: torch.Generator) -> Cameras:
-        """B training cameras for a local or global step, at the edit resolution."""
+    def cameras_for(self, mode: str, generator: torch.Generator, guidance: str = "primary") -> Cameras:
+        """B training cameras for a local or global step of the primary guidance or the regulariser, from that
+        step's view sampler at its render resolution (:func:`gaussedit.edit.views.step_views`)."""
         views = self.config.edit.views
         center = self.roi.center.to(self.dtype)
         if mode == "local":
@@ -344,10 +356,8 @@ class EditEngine:
             scale = self.roi.radius_scale * views.global_radius_factor
         else:
             center, scale = self._scene_frame()
-        cams = self.view_sampler.sample(
-            self.config.edit.batch_size, center=center, radius_scale=scale, generator=generator
-        )
-        width, height = self.config.edit.resolution
+        sampler, (width, height) = step_views(self.config.edit, guidance, self.view_sampler, self.regularizer_views)
+        cams = sampler.sample(self.config.edit.batch_size, center=center, radius_scale=scale, generator=generator)
         if (cams.width, cams.height) != (width, height):
             cams = cams.resized(width, height)
         return cams
@@ -376,7 +386,7 @@ class EditEngine:
             plan = plan_step(cfg, i, generator, has_regularizer=self.regularizer is not None)
             guidance = self.regularizer if plan.guidance == "regularizer" else self.guidance
             prompt = self.prompts.for_step(plan.mode, plan.guidance)
-            cameras = self.cameras_for(plan.mode, generator)
+            cameras = self.cameras_for(plan.mode, generator, plan.guidance)
         with t("loop_context"):
             context = self.context_for(plan.mode, cameras)
         with t("loop_render"):
@@ -487,6 +497,8 @@ class EditEngine:
                 "the checkpoint was made from a different input scene; pass the scene the run started from"
             )
         stored = dict(state.get("config", {}))
+        with contextlib.suppress(ConfigError):  # fill keys added since the checkpoint was written with defaults
+            stored = config_to_dict(edit_config_from_dict(stored, "checkpoint"))
         mine = config_to_dict(self.config)
         for d in (stored, mine):
             d.get("edit", {}).pop("iterations", None)
@@ -657,6 +669,8 @@ class EditEngine:
                 components[role] = ("model", ref.params["model"])
         if cfg.regularizer is not None:
             components["regularizer"] = ("guidance", cfg.regularizer.name)
+        if cfg.regularizer_views is not None:
+            components["regularizer_views"] = ("view_sampler", cfg.regularizer_views.name)
         return {
             "gaussedit_run": REPORT_VERSION,
             "status": "finished",

@@ -71,6 +71,11 @@ def _resolution(value: object) -> tuple[int, int]:
     return h, w
 
 
+def _check_frames(frames: int) -> None:
+    if frames < 1:
+        raise ConfigError(f"frames is {frames}; it must be at least 1 (views per sample of the model)")
+
+
 @dataclass
 class MockShapeConfig:
     """Config of ``mock-shape``, ``mock-janus`` and ``mock-multiview``.
@@ -86,6 +91,8 @@ class MockShapeConfig:
             :class:`~gaussedit.guidance.mock_shape.MockShapeDenoiser`; the ``mock`` pipeline sets 0).
         background_rgb: background when the call's context gives neither images nor a colour.
         marker_angle_deg: half-angle of the marker cap (janus / multiview).
+        frames: ``DiffusionModel.frames``: consecutive views per sample sharing one SDS timestep (an MVDream-like
+            model has 4); the images themselves are still denoised one by one.
     """
 
     resolution: tuple[int, int] = (64, 64)
@@ -97,9 +104,11 @@ class MockShapeConfig:
     eps2d: float = 0.3
     background_rgb: tuple[float, float, float] = (1.0, 1.0, 1.0)
     marker_angle_deg: float = MARKER_ANGLE_DEG
+    frames: int = 1
 
     def __post_init__(self) -> None:
         self.resolution = _resolution(self.resolution)
+        _check_frames(self.frames)
         self.background_rgb = tuple(float(v) for v in self.background_rgb)  # type: ignore[assignment]
         if len(self.background_rgb) != 3:
             raise ConfigError(f"background_rgb is {self.background_rgb!r}; give three values in [0, 1]")
@@ -123,6 +132,7 @@ class MockRandomConfig:
         resolution: (H, W) of the model's images (multiples of 8 when ``latent``).
         text_dim: text embedding width D; max_tokens: sequence length L; vocab_size: hashed vocabulary.
         multiview: declare the model camera-conditioned (the net always takes the (B, 16) camera input).
+        frames: ``DiffusionModel.frames``: consecutive views per sample sharing one SDS timestep.
     """
 
     seed: int = 0
@@ -134,9 +144,11 @@ class MockRandomConfig:
     max_tokens: int = 77
     vocab_size: int = 1024
     multiview: bool = False
+    frames: int = 1
 
     def __post_init__(self) -> None:
         self.resolution = _resolution(self.resolution)
+        _check_frames(self.frames)
         if self.latent and (self.resolution[0] % 8 or self.resolution[1] % 8):
             raise ConfigError(f"resolution {self.resolution} is not a multiple of 8; the latent mock downsamples 8x")
         for name in ("channels", "text_dim", "max_tokens"):
@@ -195,6 +207,7 @@ def build_shape_model(
         schedule=dict(MOCK_SCHEDULE),
         multiview=name == "mock-multiview",
         name=name,
+        frames=int(config.frames),
     )
 
 
@@ -223,6 +236,7 @@ def build_random_model(
         schedule=dict(MOCK_SCHEDULE),
         multiview=bool(config.multiview),
         name="mock-random",
+        frames=int(config.frames),
     )
 
 

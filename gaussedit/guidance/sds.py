@@ -6,7 +6,9 @@ Every diffusion model (mock, ONNX, torch) plugs in as a :class:`~gaussedit.proto
 1. resize the renders (B, H, W, 3) in [0, 1] to ``model.resolution`` (bilinear, antialiased), map to [-1, 1],
    channel first, and encode with the codec if the model has one: x (B, c, h, w);
 2. draw per-sample timesteps t ~ U{⌊lo·T⌋, ..., ⌊hi·T⌋} (clipped to T − 1), then noise ε ~ N(0, I), both from the
-   passed generator (in that order); x_t = sqrt(ᾱ_t) x + sqrt(1 − ᾱ_t) ε;
+   passed generator (in that order); x_t = sqrt(ᾱ_t) x + sqrt(1 − ᾱ_t) ε. A model with ``frames`` = F > 1 (F views
+   form one sample, MVDream) gets B / F timesteps, each repeated for F consecutive images (B must be a multiple
+   of F); with F = 1 that is one timestep per image;
 3. ε̂ = ε_u + s (ε_c − ε_u), classifier-free guidance from ONE batched denoiser call on [uncond; cond]
    (the negative prompt is the unconditional prompt; with s = 1 only the conditional half is evaluated);
 4. grad = w(t) (ε̂ − ε), with w = 1 − ᾱ_t ("sds", DreamFusion), 1 ("uniform") or sqrt((1 − ᾱ_t) / ᾱ_t) ("snr",
@@ -20,6 +22,9 @@ Every diffusion model (mock, ONNX, torch) plugs in as a :class:`~gaussedit.proto
 The denoiser sees the cameras resized to the model resolution (intrinsics scaled), doubled like the batch when
 CFG is on, and the ``context`` dict unchanged (per-sample context tensors keep the batch size B; a mock that uses
 them tiles them to the doubled batch).
+
+A model with a latent codec must encode differentiably: when the renders need gradients and the latents do not,
+:meth:`ScoreDistillation.encode_images` raises a :class:`~gaussedit.errors.ConfigError` naming the model.
 """
 
 from __future__ import annotations
@@ -81,7 +86,7 @@ class SDSOutput:
         loss: scalar ``loss_weight · 0.5 · Σ (x − sg(x − grad))² / B``, differentiable wrt the images.
         latents: (B, c, h, w) x, the model input the loss is taken on (differentiable).
         grad: (B, c, h, w) the SDS gradient after the NaN guard and clipping (no grad).
-        timesteps: (B,) int64 sampled timesteps.
+        timesteps: (B,) int64 sampled timesteps (equal within each group of ``frames`` consecutive samples).
         noise: (B, c, h, w) ε.
         noise_pred: (B, c, h, w) ε̂ after classifier-free guidance.
         weights: (B,) w(t).
@@ -128,11 +133,28 @@ def timestep_bounds(timestep_range: tuple[float, float], num_train_timesteps: in
 
 
 def sample_timesteps(
-    batch: int, timestep_range: tuple[float, float], num_train_timesteps: int, generator: torch.Generator
+    batch: int,
+    timestep_range: tuple[float, float],
+    num_train_timesteps: int,
+    generator: torch.Generator,
+    *,
+    frames: int = 1,
 ) -> Tensor:
-    """(B,) int64 timesteps uniform on the bounds of :func:`timestep_bounds`, drawn on the generator's device."""
+    """(B,) int64 timesteps uniform on the bounds of :func:`timestep_bounds`, drawn on the generator's device.
+
+    With ``frames`` = F > 1, B / F timesteps are drawn and each is repeated for F consecutive samples
+    (``repeat_interleave``), so every group of F images shares one; F = 1 draws exactly as before (B numbers).
+
+    Raises:
+        ValueError: when F < 1 or B is not a multiple of F.
+    """
     t_lo, t_hi = timestep_bounds(timestep_range, num_train_timesteps)
-    return torch.randint(t_lo, t_hi + 1, (batch,), generator=generator, device=generator.device)
+    if frames < 1:
+        raise ValueError(f"frames is {frames}; it must be at least 1")
+    if batch % frames:
+        raise ValueError(f"a batch of {batch} is not a multiple of frames = {frames}")
+    t = torch.randint(t_lo, t_hi + 1, (batch // frames,), generator=generator, device=generator.device)
+    return t.repeat_interleave(frames) if frames > 1 else t
 
 
 def classifier_free_guidance(eps_uncond: Tensor, eps_cond: Tensor, scale: float) -> Tensor:
@@ -195,7 +217,12 @@ class ScoreDistillation:
 
     Attributes:
         multiview: the model's flag (camera-conditioned models get the batch cameras).
+        frames: the model's ``frames`` (consecutive images per sample, sharing one timestep); batches must be a
+            multiple of it.
         schedule: the model's :class:`NoiseSchedule`.
+
+    Raises:
+        ConfigError: when the model's ``frames`` is not a positive integer.
     """
 
     def __init__(self, model: DiffusionModel, config: SDSConfig | None = None) -> None:
@@ -203,6 +230,9 @@ class ScoreDistillation:
         self.config = config or SDSConfig()
         self.schedule = schedule_for(model)
         self.multiview = bool(model.multiview)
+        self.frames = int(getattr(model, "frames", 1))
+        if self.frames < 1:
+            raise ConfigError(f"model {model.name!r} declares frames = {self.frames}; it must be at least 1")
         self._text_cache: dict[str, Tensor] = {}
 
     # ------------------------------------------------------------------ helpers
@@ -216,9 +246,21 @@ class ScoreDistillation:
         return cached
 
     def encode_images(self, images: Tensor) -> Tensor:
-        """(B, H, W, 3) renders in [0, 1] -> (B, c, h, w) model input x (latents with a codec), differentiable."""
+        """(B, H, W, 3) renders in [0, 1] -> (B, c, h, w) model input x (latents with a codec), differentiable.
+
+        Raises:
+            ConfigError: the renders need gradients (and grad mode is on) but the codec's latents have none.
+        """
         x = images_to_model_input(images, self.model.resolution)
-        return self.model.codec.encode(x) if self.model.codec is not None else x
+        if self.model.codec is None:
+            return x
+        latents = self.model.codec.encode(x)
+        if images.requires_grad and torch.is_grad_enabled() and not latents.requires_grad:
+            raise ConfigError(
+                f"model {self.model.name!r}'s codec returned latents without gradient; its encoder must be "
+                "differentiable (for ONNX models use vae_gradient = 'twin' or 'decoded-target')"
+            )
+        return latents
 
     def _model_cameras(self, cameras: Cameras) -> Cameras:
         h, w = self.model.resolution
@@ -284,9 +326,14 @@ class ScoreDistillation:
             raise ValueError(f"images have shape {tuple(images.shape)}; expected (B, H, W, 3)")
         if len(cameras) != images.shape[0]:
             raise ValueError(f"{len(cameras)} cameras for {images.shape[0]} images; pass one camera per image")
+        if images.shape[0] % self.frames:
+            raise ConfigError(
+                f"model {self.model.name!r} takes {self.frames} views per sample (frames = {self.frames}) but got a "
+                f"batch of {images.shape[0]}; pass a multiple of {self.frames} images"
+            )
         latents = self.encode_images(images)
         b = latents.shape[0]
-        t = sample_timesteps(b, timestep_range, self.schedule.num_train_timesteps, generator)
+        t = sample_timesteps(b, timestep_range, self.schedule.num_train_timesteps, generator, frames=self.frames)
         noise = torch.randn(latents.shape, generator=generator, device=generator.device, dtype=latents.dtype)
         t, noise = t.to(latents.device), noise.to(latents.device)
         with torch.no_grad():

@@ -2,6 +2,16 @@
 
 from gaussedit.registry.hookspecs import hookimpl
 from gaussedit.registry.registry import PluginInfo, Registry
-from gaussedit.registry.spec import HOOKS_GROUP, KINDS, BuildContext, ComponentSpec, EmptyConfig
+from gaussedit.registry.spec import HOOKS_GROUP, KINDS, SHARED_KINDS, BuildContext, ComponentSpec, EmptyConfig
 
-__all__ = ["BuildContext", "ComponentSpec", "EmptyConfig", "HOOKS_GROUP", "KINDS", "PluginInfo", "Registry", "hookimpl"]
+__all__ = [
+    "BuildContext",
+    "ComponentSpec",
+    "EmptyConfig",
+    "HOOKS_GROUP",
+    "KINDS",
+    "PluginInfo",
+    "Registry",
+    "SHARED_KINDS",
+    "hookimpl",
+]

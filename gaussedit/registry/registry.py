@@ -9,6 +9,7 @@ and breaks neither the other plugins nor the CLI).
 from __future__ import annotations
 
 import difflib
+import json
 import logging
 from dataclasses import dataclass
 from importlib import metadata
@@ -16,10 +17,10 @@ from typing import Any, Iterable, Mapping
 
 import pluggy
 
-from gaussedit.config.validate import validate_dataclass
+from gaussedit.config.validate import config_to_dict, validate_dataclass
 from gaussedit.errors import PluginError
 from gaussedit.registry import hookspecs
-from gaussedit.registry.spec import HOOKS_GROUP, KINDS, BuildContext, ComponentSpec
+from gaussedit.registry.spec import HOOKS_GROUP, KINDS, SHARED_KINDS, BuildContext, ComponentSpec
 
 logger = logging.getLogger(__name__)
 
@@ -129,12 +130,22 @@ class Registry:
             kind: "renderer", "guidance", "model", "sampler", "refiner" or "view_sampler".
             name: the entry-point name.
             params: parameters from the pipeline config (validated strictly).
-            context: build context; a default CPU one with this registry when omitted.
+            context: build context; a default CPU one with this registry when omitted. With a context, a component
+                of the :data:`~gaussedit.registry.spec.SHARED_KINDS` ("model") is built once per distinct
+                (name, validated config) and shared through ``context.cache``.
             where: dotted config path used in error messages (defaults to the kind).
         """
         config = self.validate(kind, name, params, where=where)
-        context = context or BuildContext(registry=self)
-        return self.spec(kind, name).build(config, context)
+        if context is None:
+            return self.spec(kind, name).build(config, BuildContext(registry=self))
+        key = _cache_key(kind, name, config, context)
+        if key is not None and key in context.cache:
+            logger.debug("sharing the %s %r already built with the same parameters", kind, name)
+            return context.cache[key]
+        component = self.spec(kind, name).build(config, context)
+        if key is not None:
+            context.cache[key] = component
+        return component
 
     # ------------------------------------------------------------------ listing
     def plugins(self) -> list[PluginInfo]:
@@ -191,6 +202,19 @@ class Registry:
             return
         self._specs[key] = obj
         info.status, info.description = "ok", obj.description
+
+
+def _cache_key(kind: str, name: str, config: Any, context: BuildContext) -> tuple[str, ...] | None:
+    """(kind, name, device, dtype, canonical JSON of ``config``) for a shared kind, else None (also when the
+    config does not serialise to JSON; such a component is simply not shared)."""
+    if kind not in SHARED_KINDS:
+        return None
+    try:
+        canonical = json.dumps(config_to_dict(config), sort_keys=True, separators=(",", ":"))
+    except Exception:  # an exotic config type: build it anew rather than guess at equality
+        logger.debug("%s %r has a config that does not serialise to JSON; not sharing it", kind, name)
+        return None
+    return (kind, name, str(context.device), str(context.dtype), canonical)
 
 
 def _check_kind(kind: str) -> None:

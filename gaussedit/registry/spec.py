@@ -34,6 +34,11 @@ KINDS: dict[str, str] = {
 HOOKS_GROUP = "gaussedit.hooks"
 
 
+SHARED_KINDS = ("model",)
+"""Kinds whose instances :meth:`Registry.create <gaussedit.registry.Registry.create>` shares through
+:attr:`BuildContext.cache`: two components naming the same model with the same parameters get one loaded model."""
+
+
 @dataclass
 class BuildContext:
     """What ``build`` gets besides its config.
@@ -42,11 +47,16 @@ class BuildContext:
         registry: to build nested components by name (e.g. the SDS guidance builds its diffusion model).
         device: torch device the pipeline runs on.
         dtype: floating dtype of the pipeline.
+        cache: components of the :data:`SHARED_KINDS` built with this context, keyed by (kind, name, device,
+            dtype, canonical JSON of the validated config); filled by the registry. Share one context across the
+            builds of a pipeline (the edit engine does) so SDS, the regulariser and a refiner that name the same
+            model with the same parameters load it once.
     """
 
     registry: Any
     device: torch.device = field(default_factory=lambda: torch.device("cpu"))
     dtype: torch.dtype = torch.float32
+    cache: dict[tuple[str, ...], Any] = field(default_factory=dict, repr=False, compare=False)
 
 
 @dataclass(frozen=True)

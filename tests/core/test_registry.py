@@ -106,3 +106,21 @@ def test_builtin_components_are_declared():
     assert {"mock-shape", "mock-janus", "mock-multiview", "mock-random"} <= set(reg.names("model"))
     assert {"ddpm", "ddim"} <= set(reg.names("sampler"))
     assert "sds" in reg.names("guidance") and "orbit" in reg.names("view_sampler")
+
+
+def test_models_are_shared_within_a_context_per_validated_config(plugin_modules):
+    import dataclasses
+
+    import torch
+
+    reg = Registry(eps(("m", "good_plugin:MODEL", M), ("r", "good_plugin:SPEC", R)))
+    ctx = BuildContext(registry=reg)
+    a = reg.create("model", "m", {"tile_size": 8}, ctx)
+    assert reg.create("model", "m", {"tile_size": 8, "gain": 1.0}, ctx) is a  # same validated config
+    assert reg.create("model", "m", {"tile_size": 4}, ctx) is not a  # other parameters: another instance
+    assert reg.create("model", "m", {"tile_size": 8}, BuildContext(registry=reg)) is not a  # another context
+    assert reg.create("model", "m", {"tile_size": 8}) is not a  # no context: nothing is shared
+    f64 = dataclasses.replace(ctx, dtype=torch.float64)  # shares the cache dict, not the dtype
+    assert f64.cache is ctx.cache and reg.create("model", "m", {"tile_size": 8}, f64) is not a
+    assert reg.create("renderer", "r", {}, ctx) is not reg.create("renderer", "r", {}, ctx)  # only models
+    assert len(ctx.cache) == 3

@@ -12,6 +12,7 @@ from PIL import Image
 from gaussedit.edit import EditEngine, run_edit
 from gaussedit.edit.engine import OUTPUT_FILES
 from gaussedit.errors import GaussEditError
+from gaussedit.protocols import SCENE_CONTEXT_KEYS
 from gaussedit.registry import Registry, hookimpl
 from gaussedit.scene.gaussians import TENSOR_FIELDS
 
@@ -94,6 +95,7 @@ class ContextSpy:
         self.seen.append({
             "keys": set(context), "prompt": prompt.text, "range": timestep_range,
             "bg": None if bg is None else bg.shape, "depth": context.get("background_depths"),
+            "up_axis": context.get("up_axis"), "cameras": cameras, "images": tuple(images.shape),
         })  # fmt: skip
         return self.inner(images, prompt, cameras, timestep_range=timestep_range, generator=generator, context=context)
 
@@ -104,9 +106,11 @@ def test_local_and_global_steps_get_their_prompt_and_context(small_scene, tiny_c
     engine.guidance = spy = ContextSpy(engine.guidance)
     engine.run()
     assert len(spy.seen) == 3
-    roi_keys = {"object_center", "object_half_extents", "object_rotation"}
+    roi_keys = {"object_center", "object_half_extents", "object_rotation", "up_axis"}
+    assert roi_keys <= set(SCENE_CONTEXT_KEYS)
     for call in spy.seen:
         assert call["range"] == (0.02, 0.98)
+        assert call["up_axis"] == "+z"
         if p_local == 1.0:
             assert call["keys"] == roi_keys | {"background_color"}
             assert call["prompt"] == "a red sphere"
