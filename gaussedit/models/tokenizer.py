@@ -1,0 +1,211 @@
+"""CLIP's byte-level BPE tokenizer, read from the files every Stable Diffusion export ships, run by ``tokenizers``.
+
+A diffusers or optimum export holds ``tokenizer/vocab.json`` + ``tokenizer/merges.txt`` (the slow-tokenizer
+files), usually with ``tokenizer_config.json`` and ``special_tokens_map.json``, and sometimes a ready
+``tokenizer.json`` (the fast tokenizer). :func:`load_clip_tokenizer` builds the same pipeline as transformers'
+``CLIPTokenizerFast``: NFC, whitespace runs to one space, lower case; CLIP's split pattern then byte-level
+pre-tokenization; BPE with the ``</w>`` end-of-word suffix; ``<|startoftext|> ... <|endoftext|>`` around the
+pieces. Every sequence is truncated (keeping the end token) and padded to the encoder's length with the pad token
+named in the tokenizer's own config files (``<|endoftext|>`` for SD 1.x, ``!`` for SD 2.x / OpenCLIP).
+
+Token ids come back as an int64 tensor (B, max_length); models cast them to what their encoder takes.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from gaussedit.errors import ConfigError
+from gaussedit.models.files import read_json_object
+
+logger = logging.getLogger(__name__)
+
+CLIP_SPLIT_PATTERN = r"""'s|'t|'re|'ve|'m|'ll|'d|[\p{L}]+|[\p{N}]|[^\s\p{L}\p{N}]+"""
+"""CLIP's pre-tokenization pattern (words, single digits, runs of other symbols, English contractions)."""
+
+DEFAULT_SPECIAL = {
+    "bos_token": "<|startoftext|>",
+    "eos_token": "<|endoftext|>",
+    "unk_token": "<|endoftext|>",
+    "pad_token": "<|endoftext|>",
+}
+"""CLIP's special tokens when the config files do not name them (SD 1.x's tokenizer)."""
+
+
+def _token_text(value: Any) -> str | None:
+    """A special token as the config files write it: a string or ``{"content": ...}`` (an AddedToken)."""
+    if isinstance(value, dict):
+        value = value.get("content")
+    return value if isinstance(value, str) else None
+
+
+@dataclass
+class ClipTokenizer:
+    """A ready CLIP tokenizer: text -> (B, max_length) int64 ids.
+
+    Attributes:
+        tokenizer: the ``tokenizers.Tokenizer`` (truncation and padding enabled).
+        max_length: sequence length of every encoding (77 for SD).
+        pad_token, bos_token, eos_token: the special tokens; ``pad_id`` etc. are their ids.
+        folder: where the files came from.
+    """
+
+    tokenizer: Any
+    max_length: int
+    pad_token: str
+    bos_token: str
+    eos_token: str
+    folder: Path | None = None
+
+    @property
+    def pad_id(self) -> int:
+        return int(self.tokenizer.token_to_id(self.pad_token))
+
+    @property
+    def eos_id(self) -> int:
+        return int(self.tokenizer.token_to_id(self.eos_token))
+
+    @property
+    def bos_id(self) -> int:
+        return int(self.tokenizer.token_to_id(self.bos_token))
+
+    @property
+    def vocab_size(self) -> int:
+        """Ids run from 0 to vocab_size − 1 (added tokens included)."""
+        return int(self.tokenizer.get_vocab_size(with_added_tokens=True))
+
+    def __call__(self, texts: list[str]) -> Tensor:
+        """(B, max_length) int64 token ids, start token first, end token kept under truncation, then padding."""
+        encodings = self.tokenizer.encode_batch(list(texts))
+        return torch.tensor([e.ids for e in encodings], dtype=torch.int64).reshape(len(texts), self.max_length)
+
+    def tokens(self, text: str) -> list[str]:
+        """The token strings of one text, special tokens and padding included (for debugging and tests)."""
+        return list(self.tokenizer.encode(text).tokens)
+
+    def with_max_length(self, max_length: int) -> "ClipTokenizer":
+        """The same tokenizer padding/truncating to another length (an encoder with a static sequence axis)."""
+        return _configure(self.tokenizer.__class__.from_str(self.tokenizer.to_str()), max_length, self)
+
+    def add_token(self, token: str) -> int:
+        """Add ``token`` as one unsplittable token (a concept token such as ``<v1>``); return its id."""
+        from tokenizers import AddedToken
+
+        existing = self.tokenizer.token_to_id(token)
+        if existing is not None:
+            return int(existing)
+        self.tokenizer.add_tokens([AddedToken(token, single_word=False, normalized=False)])
+        return int(self.tokenizer.token_to_id(token))
+
+
+def _configure(tok: Any, max_length: int, like: "ClipTokenizer") -> ClipTokenizer:
+    pad_id = tok.token_to_id(like.pad_token)
+    tok.enable_truncation(max_length=max_length)
+    tok.enable_padding(length=max_length, pad_id=int(pad_id), pad_token=like.pad_token)
+    return ClipTokenizer(tok, max_length, like.pad_token, like.bos_token, like.eos_token, like.folder)
+
+
+def build_clip_pipeline(vocab: dict[str, int], merges: list[tuple[str, str]], special: dict[str, str]) -> Any:
+    """A ``tokenizers.Tokenizer`` with CLIP's normalizer, pre-tokenizer, BPE model and post-processor."""
+    from tokenizers import AddedToken, Regex, Tokenizer, decoders, models, normalizers, pre_tokenizers, processors
+
+    tok = Tokenizer(
+        models.BPE(
+            vocab=vocab,
+            merges=merges,
+            continuing_subword_prefix="",
+            end_of_word_suffix="</w>",
+            fuse_unk=False,
+            unk_token=special["unk_token"],
+        )
+    )
+    tok.normalizer = normalizers.Sequence(
+        [normalizers.NFC(), normalizers.Replace(Regex(r"\s+"), " "), normalizers.Lowercase()]
+    )
+    tok.pre_tokenizer = pre_tokenizers.Sequence(
+        [
+            pre_tokenizers.Split(Regex(CLIP_SPLIT_PATTERN), behavior="removed", invert=True),
+            pre_tokenizers.ByteLevel(add_prefix_space=False),
+        ]
+    )
+    tok.decoder = decoders.ByteLevel()
+    bos, eos = special["bos_token"], special["eos_token"]
+    for token in (bos, eos):
+        if token not in vocab:
+            raise ConfigError(f"the tokenizer vocabulary has no {token!r}; re-export the tokenizer files")
+    tok.post_processor = processors.TemplateProcessing(
+        single=f"{bos} $A {eos}", pair=f"{bos} $A {eos} $B {eos}", special_tokens=[(bos, vocab[bos]), (eos, vocab[eos])]
+    )
+    specials = list(dict.fromkeys(special.values()))
+    tok.add_special_tokens([AddedToken(t, special=True, normalized=False) for t in specials if t in vocab])
+    return tok
+
+
+def _special_tokens(folder: Path) -> tuple[dict[str, str], int | None]:
+    special = dict(DEFAULT_SPECIAL)
+    max_length: int | None = None
+    for name in ("special_tokens_map.json", "tokenizer_config.json"):
+        path = folder / name
+        if not path.is_file():
+            continue
+        data = read_json_object(path, fix="re-export the tokenizer")
+        for key in DEFAULT_SPECIAL:
+            text = _token_text(data.get(key))
+            if text is not None:
+                special[key] = text
+        length = data.get("model_max_length")
+        if isinstance(length, int) and 0 < length < 100_000:
+            max_length = length
+    return special, max_length
+
+
+def load_clip_tokenizer(folder: str | Path, max_length: int | None = None) -> ClipTokenizer:
+    """The CLIP tokenizer of an export's ``tokenizer/`` folder.
+
+    Args:
+        folder: holds ``vocab.json`` + ``merges.txt`` (and optional ``tokenizer_config.json``,
+            ``special_tokens_map.json``), or a ``tokenizer.json``.
+        max_length: sequence length; default the config's ``model_max_length``, else 77.
+
+    Raises:
+        ConfigError: missing or unreadable files, or special tokens absent from the vocabulary.
+    """
+    folder = Path(folder)
+    special, config_length = _special_tokens(folder)
+    length = int(max_length or config_length or 77)
+    vocab_path, merges_path = folder / "vocab.json", folder / "merges.txt"
+    if vocab_path.is_file() and merges_path.is_file():
+        vocab = read_json_object(vocab_path, fix="re-export the tokenizer")
+        merges = []
+        for number, line in enumerate(merges_path.read_text(encoding="utf-8").splitlines(), start=1):
+            if not line.strip() or line.startswith("#version"):
+                continue
+            parts = line.split()
+            if len(parts) != 2:
+                raise ConfigError(f"{merges_path} line {number} is {line!r}; each merge is two tokens")
+            merges.append((parts[0], parts[1]))
+        tok = build_clip_pipeline({str(k): int(v) for k, v in vocab.items()}, merges, special)
+    elif (folder / "tokenizer.json").is_file():
+        from tokenizers import Tokenizer
+
+        try:
+            tok = Tokenizer.from_file(str(folder / "tokenizer.json"))
+        except Exception as exc:  # the library raises its own exception type
+            raise ConfigError(f"{folder / 'tokenizer.json'} is not a tokenizer file ({exc})") from None
+        tok.no_padding()
+        tok.no_truncation()
+    else:
+        raise ConfigError(
+            f"{folder} has no tokenizer: expected vocab.json + merges.txt (or tokenizer.json) from the export"
+        )
+    for key in ("pad_token", "bos_token", "eos_token"):
+        if tok.token_to_id(special[key]) is None:
+            raise ConfigError(f"{folder}: the {key} {special[key]!r} is not in the vocabulary; fix its config files")
+    base = ClipTokenizer(tok, length, special["pad_token"], special["bos_token"], special["eos_token"], folder)
+    return _configure(tok, length, base)
