@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.gaussedit-installed
-PLUGINS := plugins/gaussedit-cpu plugins/gaussedit-gsplat
+PLUGINS := plugins/gaussedit-cpu plugins/gaussedit-gsplat plugins/gaussedit-onnx
 PYTEST_ARGS ?=
 
 .PHONY: setup demo test bench clean
@@ -29,6 +29,7 @@ test: setup
 bench: setup
 	$(PY) benchmarks/render.py
 	$(PY) benchmarks/edit.py
+	$(PY) benchmarks/guidance.py
 
 clean:
 	rm -rf $(VENV) demo-output .pytest_cache

@@ -1,0 +1,439 @@
+"""``sd-onnx`` and ``mvdream-onnx``: Stable Diffusion and MVDream from ONNX export folders.
+
+Used from a pipeline as::
+
+    [guidance]
+    name = "sds"
+    model = "sd-onnx"
+    [guidance.model_params]
+    path = "/models/sd15-onnx"
+
+Each model is a :class:`~gaussedit.protocols.DiffusionModel` whose text encoder, UNet and VAE decoder run on
+onnxruntime (no gradient is needed through them in SDS), and whose VAE encoder gives the image gradient SDS needs:
+
+* ``vae_gradient = "twin"`` (default, exact): a torch twin of the encoder graph (:mod:`gaussedit_onnx.twin`),
+  checked against onnxruntime on a probe image when the model loads;
+* ``vae_gradient = "decoded-target"``: onnxruntime encodes, and the backward pass uses the decoder's directional
+  derivative (:mod:`gaussedit_onnx.decoded_target`), for graphs the twin cannot run.
+
+Everything about the graphs is read from them: input names and ranks are checked (a renamed input or a wrong
+rank is a one-line error), dtypes are cast at the boundary (fp16 and fp32 exports), token ids are int32 or int64,
+the timestep is float or int64, a vector (B,) or one scalar (then one call per distinct timestep), and the batch
+axis is dynamic or static (then the batch runs in chunks of that size). The noise schedule and prediction type
+come from ``scheduler/scheduler_config.json`` and the latent scaling from the VAE's ``config.json`` when present.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Any, Callable, Literal
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from gaussedit.cameras.camera import Cameras
+from gaussedit.errors import ConfigError
+from gaussedit.models.mvdream import CAMERA_DIM, mvdream_camera_from_context
+from gaussedit.models.prediction import check_prediction_type, epsilon_from_prediction
+from gaussedit.models.tokenizer import ClipTokenizer, load_clip_tokenizer
+from gaussedit.models.torch_modules import SD15_SCALING_FACTOR, LatentScaling, ModuleCodec, posterior_mean
+from gaussedit.protocols import DiffusionModel
+from gaussedit.registry.spec import BuildContext, ComponentSpec
+from gaussedit.samplers.schedule import SCHEDULE_KEYS, STABLE_DIFFUSION_SCHEDULE, NoiseSchedule
+from gaussedit_onnx.decoded_target import DecodedTargetEncoder
+from gaussedit_onnx.graph import load_model, without_random_ops
+from gaussedit_onnx.layout import ACCEPTED_LAYOUTS, ExportFolder, find_export
+from gaussedit_onnx.session import OnnxSession, TensorSpec
+
+logger = logging.getLogger(__name__)
+
+VAE_GRADIENTS = ("twin", "decoded-target")
+
+
+@dataclass
+class OnnxModelConfig:
+    """Parameters of ``sd-onnx`` (and the base of ``mvdream-onnx``'s).
+
+    Attributes:
+        path: the export folder (diffusers or optimum layout, ``docs/models.md``).
+        providers: onnxruntime execution providers, in priority order (CUDA needs ``onnxruntime-gpu``).
+        intra_op_threads, inter_op_threads: onnxruntime thread pools (0: onnxruntime's default, all cores).
+        vae_gradient: "twin" (exact, a torch twin of the VAE encoder) or "decoded-target" (approximate, through
+            the decoder; for graphs the twin cannot run).
+        decoded_target_step: h of the decoded-target finite difference (1 = the decoded target itself).
+        resolution: (H, W) of the model's images; default: read from the export (static input shape, VAE or
+            UNet config), else 512 (SD) / 256 (MVDream).
+        scaling_factor: override the VAE latent scaling factor (default: the VAE config's, else 0.18215).
+        verify_twin: check the twin against onnxruntime on a probe image at load (refused beyond the tolerance).
+        twin_rtol: the relative difference the check allows for an fp32 graph.
+        twin_rtol_fp16: the same for an fp16 graph (the twin computes in float32, onnxruntime in half precision).
+    """
+
+    path: str
+    providers: list[str] = field(default_factory=lambda: ["CPUExecutionProvider"])
+    intra_op_threads: int = 0
+    inter_op_threads: int = 0
+    vae_gradient: Literal["twin", "decoded-target"] = "twin"
+    decoded_target_step: float = 1.0
+    resolution: tuple[int, int] | None = None
+    scaling_factor: float | None = None
+    verify_twin: bool = True
+    twin_rtol: float = 1e-4
+    twin_rtol_fp16: float = 1e-2
+
+    def __post_init__(self) -> None:
+        if self.decoded_target_step <= 0:
+            raise ConfigError(f"decoded_target_step is {self.decoded_target_step}; it must be positive")
+        if self.resolution is not None and (len(self.resolution) != 2 or min(self.resolution) < 8):
+            raise ConfigError(f"resolution is {self.resolution!r}; give [height, width], each at least 8 pixels")
+        if self.intra_op_threads < 0 or self.inter_op_threads < 0:
+            raise ConfigError("intra_op_threads and inter_op_threads must be >= 0 (0: onnxruntime's default)")
+
+
+@dataclass
+class MVDreamOnnxConfig(OnnxModelConfig):
+    """Parameters of ``mvdream-onnx``: those of ``sd-onnx`` plus
+
+    Attributes:
+        frames: views per sample (MVDream: 4); they share one timestep and attend to each other.
+        azimuth_offset_deg: added to MVDream's camera azimuth (``docs/models.md``).
+    """
+
+    frames: int = 4
+    azimuth_offset_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.frames < 1:
+            raise ConfigError(f"frames is {self.frames}; it must be at least 1")
+
+
+# ---------------------------------------------------------------------------------------------- batching
+def run_in_batches(rows: int, size: int | None, run: Callable[[slice, int], Tensor]) -> Tensor:
+    """Concatenate ``run(rows_slice, pad)`` over chunks of at most ``size`` rows (all rows when None).
+
+    ``pad`` is how many rows the callee must append (repeating its last row) to fill a static batch; it returns
+    the chunk's output including them, and the padding is dropped here.
+    """
+    if size is None or size == rows:
+        return run(slice(0, rows), 0)
+    outs = []
+    for start in range(0, rows, size):
+        stop = min(start + size, rows)
+        outs.append(run(slice(start, stop), size - (stop - start))[: stop - start])
+    return torch.cat(outs)
+
+
+def _padded(x: Tensor, pad: int) -> Tensor:
+    return torch.cat([x, x[-1:].expand(pad, *x.shape[1:])]) if pad else x
+
+
+# ---------------------------------------------------------------------------------------------- components
+class OnnxTextEncoder:
+    """Prompts -> (B, L, D) float32 conditioning with the export's tokenizer and text encoder."""
+
+    def __init__(self, session: OnnxSession, tokenizer: ClipTokenizer) -> None:
+        spec = session.require("input_ids", 2, "token ids (B, L)", float_only=False)
+        length = spec.shape[1]
+        if length is not None and length != tokenizer.max_length:
+            tokenizer = tokenizer.with_max_length(length)
+        self.session, self.tokenizer, self.batch = session, tokenizer, spec.static_batch
+        self.output = session.output("last_hidden_state").name
+
+    def encode(self, texts: list[str]) -> Tensor:
+        ids = self.tokenizer(list(texts))
+
+        def run(rows: slice, pad: int) -> Tensor:
+            return self.session.run({"input_ids": _padded(ids[rows], pad)}, [self.output])[self.output]
+
+        return run_in_batches(len(texts), self.batch, run)
+
+
+class OnnxUNet:
+    """ε-prediction with an onnxruntime UNet (``sample``, ``timestep``, ``encoder_hidden_states`` [, ``camera``,
+    ``num_frames``] -> first output), implementing :class:`~gaussedit.protocols.Denoiser`.
+
+    Args:
+        session: the UNet session.
+        alphas_cumprod: (T,) ᾱ of the training schedule (for v- and x0-prediction exports).
+        prediction_type: from the scheduler config.
+        camera: MVDream: feed ``camera`` (B, 16) from the cameras and the scene frame in the context.
+        frames: views per sample (static batches must hold whole samples).
+        azimuth_offset_deg: MVDream camera azimuth offset.
+    """
+
+    def __init__(
+        self,
+        session: OnnxSession,
+        *,
+        alphas_cumprod: Tensor,
+        prediction_type: str = "epsilon",
+        camera: bool = False,
+        frames: int = 1,
+        azimuth_offset_deg: float = 0.0,
+    ) -> None:
+        self.session = session
+        self.sample = session.require("sample", 4, "noisy latents (B, 4, h, w)", float_only=True)
+        self.timestep = session.require("timestep", (0, 1), "timesteps (B,) or one scalar ()")
+        self.hidden = session.require("encoder_hidden_states", 3, "text conditioning (B, L, D)", float_only=True)
+        if camera:
+            spec = session.require("camera", 2, "MVDream camera (B, 16)", float_only=True)
+            if spec.shape[1] not in (None, CAMERA_DIM):
+                raise ConfigError(f"{session.label} input 'camera' has width {spec.shape[1]}; MVDream's is 16")
+        elif "camera" in session.inputs:
+            raise ConfigError(f"{session.label} takes a 'camera' input: this is an MVDream export; use mvdream-onnx")
+        self.num_frames: TensorSpec | None = session.inputs.get("num_frames")
+        self.batch = self.sample.static_batch
+        if self.batch is not None and self.batch % frames:
+            raise ConfigError(
+                f"{session.label} has a static batch of {self.batch}, not a multiple of frames = {frames}; "
+                "re-export with a dynamic batch axis or a multiple of the frames"
+            )
+        # One timestep for the whole call: a scalar input, or a (1,) vector under a batch that can be larger.
+        self.shared_timestep = self.timestep.rank == 0 or (self.timestep.shape[0] == 1 and self.batch != 1)
+        self.alphas_cumprod = alphas_cumprod
+        self.prediction_type = check_prediction_type(prediction_type)
+        self.camera, self.frames, self.azimuth_offset_deg = camera, frames, azimuth_offset_deg
+        self.output = session.output("out_sample").name
+
+    def _feeds(self, noisy: Tensor, timesteps: Tensor, conditioning: Tensor, camera: Tensor | None) -> dict[str, Any]:
+        if self.shared_timestep:
+            t = timesteps[:1].reshape(self.timestep.shape if self.timestep.rank else ())
+        else:
+            t = timesteps
+        feeds: dict[str, Any] = {"sample": noisy, "timestep": t, "encoder_hidden_states": conditioning}
+        if camera is not None:
+            feeds["camera"] = camera
+        if self.num_frames is not None:
+            feeds["num_frames"] = np.full(self.num_frames.shape if self.num_frames.rank else (), self.frames)
+        return feeds
+
+    def _run(self, noisy: Tensor, timesteps: Tensor, conditioning: Tensor, camera: Tensor | None) -> Tensor:
+        def run(rows: slice, pad: int) -> Tensor:
+            cam = None if camera is None else _padded(camera[rows], pad)
+            feeds = self._feeds(
+                _padded(noisy[rows], pad), _padded(timesteps[rows], pad), _padded(conditioning[rows], pad), cam
+            )
+            return self.session.run(feeds, [self.output])[self.output]
+
+        return run_in_batches(noisy.shape[0], self.batch, run)
+
+    def predict_noise(
+        self,
+        noisy: Tensor,
+        timesteps: Tensor,
+        conditioning: Tensor,
+        *,
+        cameras: Cameras | None = None,
+        context: dict[str, Any] | None = None,
+    ) -> Tensor:
+        """(B, 4, h, w) ε̂ for (B, 4, h, w) noisy latents at (B,) int64 timesteps (see :class:`Denoiser`)."""
+        camera = None
+        if self.camera:
+            if cameras is None:
+                raise ValueError("mvdream-onnx needs the cameras of the batch")
+            camera = mvdream_camera_from_context(cameras, context, azimuth_offset_deg=self.azimuth_offset_deg)
+        ts = timesteps.cpu()
+        if not self.shared_timestep:
+            out = self._run(noisy, ts, conditioning, camera)
+        else:  # one call per distinct timestep (rows keep their order)
+            out = torch.empty(noisy.shape, dtype=torch.float32)
+            for value in torch.unique(ts):
+                rows = (ts == value).nonzero().flatten()
+                cam = None if camera is None else camera[rows]
+                out[rows] = self._run(noisy[rows], ts[rows], conditioning[rows], cam)
+        out = out.to(noisy.device, noisy.dtype)
+        return epsilon_from_prediction(out, noisy, timesteps, self.alphas_cumprod, self.prediction_type)
+
+
+class OnnxImageModel:
+    """A VAE half on onnxruntime as a callable ``(B, C, H, W) -> (B, C', H', W')`` float32 (no gradient)."""
+
+    def __init__(self, session: OnnxSession, input_name: str, meaning: str, output: str | None = None) -> None:
+        self.spec = session.require(input_name, 4, meaning, float_only=True)
+        self.session, self.input_name = session, input_name
+        self.output = session.output(output).name
+
+    def __call__(self, x: Tensor) -> Tensor:
+        def run(rows: slice, pad: int) -> Tensor:
+            return self.session.run({self.input_name: _padded(x[rows].detach(), pad)}, [self.output])[self.output]
+
+        return run_in_batches(x.shape[0], self.spec.static_batch, run).to(x.device)
+
+
+class TwinEncoder(torch.nn.Module):
+    """The VAE encoder's torch twin as ``(B, 3, H, W) -> encoder output``, in chunks for a static batch."""
+
+    def __init__(self, twin: torch.nn.Module, input_name: str, batch: int | None) -> None:
+        super().__init__()
+        self.twin, self.input_name, self.batch = twin, input_name, batch
+
+    def forward(self, x: Tensor) -> Tensor:
+        def run(rows: slice, pad: int) -> Tensor:
+            return self.twin(**{self.input_name: _padded(x[rows], pad)})[0].to(x.dtype)
+
+        return run_in_batches(x.shape[0], self.batch, run)
+
+
+# ---------------------------------------------------------------------------------------------- loading
+def _schedule(export: ExportFolder) -> tuple[dict[str, Any], str]:
+    config = export.scheduler
+    if config.get("trained_betas") not in (None, []):
+        raise ConfigError(f"{export.root}: scheduler_config.json has trained_betas, which gaussedit does not support")
+    schedule = dict(STABLE_DIFFUSION_SCHEDULE)
+    schedule.update({k: config[k] for k in SCHEDULE_KEYS if k in config})
+    prediction = check_prediction_type(
+        str(config.get("prediction_type", "epsilon")), f"{export.root}: scheduler prediction_type"
+    )
+    return schedule, prediction
+
+
+def _resolution(config: OnnxModelConfig, export: ExportFolder, encoder: OnnxSession, default: int) -> tuple[int, int]:
+    if config.resolution is not None:
+        return (int(config.resolution[0]), int(config.resolution[1]))
+    shape = encoder.inputs["sample"].shape if "sample" in encoder.inputs else ()
+    if len(shape) == 4 and shape[2] and shape[3]:
+        return (int(shape[2]), int(shape[3]))
+    if isinstance(export.vae_config.get("sample_size"), int):
+        return (export.vae_config["sample_size"],) * 2
+    if isinstance(export.unet_config.get("sample_size"), int):
+        return (export.unet_config["sample_size"] * 8,) * 2
+    return (default, default)
+
+
+def _encoder_output(session: OnnxSession) -> tuple[str, str]:
+    """(output name, what it holds): ``latent_sample`` -> "mean" (the sample with its noise removed) or
+    ``latent_parameters`` -> "moments"."""
+    if "latent_parameters" in session.outputs:
+        return "latent_parameters", "moments"
+    if "latent_sample" in session.outputs:
+        return "latent_sample", "mean"
+    have = ", ".join(session.outputs)
+    raise ConfigError(
+        f"{session.label} outputs {have}; expected latent_sample or latent_parameters ({ACCEPTED_LAYOUTS})"
+    )
+
+
+def build_codec(
+    config: OnnxModelConfig, export: ExportFolder, sessions: dict[str, OnnxSession], device: torch.device
+) -> ModuleCodec:
+    """The VAE: onnxruntime decoder, and an encoder with gradient by ``config.vae_gradient``."""
+    encoder_session = sessions["vae_encoder"]
+    output_name, holds = _encoder_output(encoder_session)
+    scaling = LatentScaling(
+        scaling_factor=float(config.scaling_factor or export.vae_config.get("scaling_factor") or SD15_SCALING_FACTOR),
+        shift_factor=float(export.vae_config.get("shift_factor") or 0.0),
+    )
+    decoder = OnnxImageModel(sessions["vae_decoder"], "latent_sample", "latents (B, 4, h, w)", "sample")
+    encoder_session.require("sample", 4, "images (B, 3, H, W) in [-1, 1]", float_only=True)
+    label = export.label("vae_encoder")
+    graph, replaced = without_random_ops(load_model(export.models["vae_encoder"], label=label))
+    if replaced:
+        logger.info(
+            "%s samples its latents in the graph: %d random op(s) set to zero (posterior mean)", label, replaced
+        )
+        encoder_session = OnnxSession(
+            graph.SerializeToString(),
+            label=label,
+            providers=config.providers,
+            intra_op_threads=config.intra_op_threads,
+            inter_op_threads=config.inter_op_threads,
+        )
+    batch = encoder_session.inputs["sample"].static_batch
+    if config.vae_gradient == "decoded-target":
+        ort_encoder = OnnxImageModel(encoder_session, "sample", "images (B, 3, H, W)", output_name)
+        mean = DecodedTargetEncoder(
+            lambda x: posterior_mean(ort_encoder(x), holds), decoder, config.decoded_target_step
+        )
+        return ModuleCodec(mean, decoder, scaling=scaling, encoder_output="mean")
+    from gaussedit_onnx.twin import OnnxTwin, check_twin
+
+    twin = OnnxTwin(graph, name=label).to(device)
+    if config.verify_twin:
+        h, w = _probe_size(encoder_session, sessions)
+        g = torch.Generator().manual_seed(0)
+        probe = (torch.rand(batch or 1, 3, h, w, generator=g) * 2 - 1).numpy()
+        probe = probe.astype(encoder_session.inputs["sample"].dtype)
+        half = encoder_session.inputs["sample"].dtype == np.float16
+        rtol = config.twin_rtol_fp16 if half else config.twin_rtol
+        difference = check_twin(twin, graph, {"sample": probe}, rtol=rtol)
+        logger.info("%s: torch twin matches onnxruntime (max relative difference %.2e)", label, difference)
+    return ModuleCodec(TwinEncoder(twin, "sample", batch), decoder, scaling=scaling, encoder_output=holds)
+
+
+def _probe_size(encoder: OnnxSession, sessions: dict[str, OnnxSession]) -> tuple[int, int]:
+    """A small probe image size the encoder accepts: its static size, else 64 x 64 (8 latent pixels)."""
+    shape = encoder.inputs["sample"].shape
+    return (shape[2] or 64, shape[3] or 64)
+
+
+def load_onnx_model(
+    config: OnnxModelConfig, *, device: torch.device | str = "cpu", multiview: bool = False, what: str = "sd-onnx"
+) -> DiffusionModel:
+    """Load an export folder as a :class:`DiffusionModel` (see the module docstring).
+
+    Raises:
+        ConfigError: a missing file, a renamed input, a wrong rank, an unknown provider, or a twin that disagrees
+            with onnxruntime; one line, naming what is wrong.
+    """
+    device = torch.device(device)
+    export = find_export(config.path, what=what)
+    sessions = {
+        name: OnnxSession(
+            path,
+            label=export.label(name),
+            providers=config.providers,
+            intra_op_threads=config.intra_op_threads,
+            inter_op_threads=config.inter_op_threads,
+        )
+        for name, path in export.models.items()
+    }
+    schedule, prediction = _schedule(export)
+    num_train = int(schedule.pop("num_train_timesteps"))
+    frames = config.frames if isinstance(config, MVDreamOnnxConfig) else 1
+    unet = OnnxUNet(
+        sessions["unet"],
+        alphas_cumprod=NoiseSchedule(num_train_timesteps=num_train, **schedule).alphas_cumprod,
+        prediction_type=prediction,
+        camera=multiview,
+        frames=frames,
+        azimuth_offset_deg=getattr(config, "azimuth_offset_deg", 0.0),
+    )
+    text_encoder = OnnxTextEncoder(sessions["text_encoder"], load_clip_tokenizer(export.tokenizer))
+    codec = build_codec(config, export, sessions, device)
+    return DiffusionModel(
+        denoiser=unet,
+        text_encoder=text_encoder,
+        codec=codec,
+        resolution=_resolution(config, export, sessions["vae_encoder"], 256 if multiview else 512),
+        num_train_timesteps=num_train,
+        schedule=schedule,
+        multiview=multiview,
+        name=f"{what}:{export.root.name}",
+        frames=frames,
+    )
+
+
+def _build_sd(config: OnnxModelConfig, context: BuildContext) -> DiffusionModel:
+    return load_onnx_model(config, device=context.device, what="sd-onnx")
+
+
+def _build_mvdream(config: MVDreamOnnxConfig, context: BuildContext) -> DiffusionModel:
+    return load_onnx_model(config, device=context.device, multiview=True, what="mvdream-onnx")
+
+
+SD_SPEC = ComponentSpec(
+    kind="model",
+    description="Stable Diffusion from an ONNX export folder (diffusers or optimum layout), gradients via a torch twin",
+    config=OnnxModelConfig,
+    build=_build_sd,
+)
+
+MVDREAM_SPEC = ComponentSpec(
+    kind="model",
+    description="MVDream (4-view, camera-conditioned) from an ONNX export folder, gradients via a torch twin",
+    config=MVDreamOnnxConfig,
+    build=_build_mvdream,
+)

@@ -1,0 +1,92 @@
+"""A short edit with sd-onnx alternating with mvdream-onnx (the shipped sd-mvdream pipeline on tiny exports),
+through the CLI and the API: same seed -> same bytes, Gaussians outside the ROI bit-identical, resume = straight."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from gaussedit.cli.main import main
+from gaussedit.edit import load_edit_config, run_edit
+from gaussedit.edit.checkpoint import scene_fingerprint
+from gaussedit.edit.roi import parse_roi
+from gaussedit.io import load_scene, save_scene
+from gaussedit.scene.procedural import cube_on_ground
+
+pytestmark = pytest.mark.slow
+
+TINY = [
+    "edit.resolution=[32, 32]", "view_sampler.width=32", "view_sampler.height=32",
+    "regularizer_views.width=64", "regularizer_views.height=64", "edit.regularizer.resolution=[64, 64]",
+    "edit.preview.views=2", "edit.preview.width=32", "edit.preview.height=32", "init.num_points=300",
+    "edit.checkpoint_every=2", "edit.timesteps.milestones=[2]",
+    "guidance.model_params.intra_op_threads=1", "regularizer.model_params.intra_op_threads=1",
+]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def scene_file(tmp_path_factory: pytest.TempPathFactory):
+    scene = cube_on_ground(face_resolution=6, ground_spacing=0.25)
+    path = tmp_path_factory.mktemp("scene") / "scene.ply"
+    save_scene(scene.gaussians, path)
+    return scene, path
+
+
+@pytest.fixture(scope="module")
+def models(tiny_export):
+    return tiny_export(layout="optimum"), tiny_export(layout="diffusers", multiview=True)
+
+
+def overrides(models) -> list[str]:
+    sd, mv = models
+    paths = [f"guidance.model_params.path={str(sd.folder)!r}", f"regularizer.model_params.path={str(mv.folder)!r}",
+             "regularizer.model_params.resolution=[64, 64]"]  # fmt: skip
+    return TINY + paths
+
+
+def cli_edit(scene_file, models, out: Path, *extra: str) -> int:
+    scene, path = scene_file
+    args = ["--quiet", "edit", str(path), "--config", "sd-mvdream", "--roi", scene.roi_spec, "--prompt", "a V* horse",
+            "--iterations", "4", "--seed", "3", "--out", str(out)]  # fmt: skip
+    for item in overrides(models):
+        args += ["--set", item]
+    return main(args + list(extra))
+
+
+def test_cli_edit_is_deterministic_and_keeps_the_rest(scene_file, models, tmp_path: Path, capsys) -> None:
+    scene, path = scene_file
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert cli_edit(scene_file, models, a) == 0, capsys.readouterr().err
+    assert cli_edit(scene_file, models, b) == 0, capsys.readouterr().err
+    assert (a / "edited.ply").read_bytes() == (b / "edited.ply").read_bytes()
+
+    report = json.loads((a / "report.json").read_text())
+    guidance = report["loss_curve"]["guidance"]
+    assert guidance == ["primary", "regularizer", "primary", "regularizer"]
+    assert report["prompts"]["regularizer"]["text"] == "a horse"  # the category word replaces the concept token
+
+    original = load_scene(path)
+    inside = parse_roi(scene.roi_spec).contains(original.means)
+    edited = load_scene(a / "edited.ply")
+    n_out = int((~inside).sum())
+    untouched = edited.subset(torch.arange(n_out))
+    assert scene_fingerprint(untouched) == scene_fingerprint(original.subset(~inside))
+    assert len(edited) == n_out + min(300, int(inside.sum()))
+
+
+def test_api_matches_cli_and_resume_gives_the_same_bytes(scene_file, models, tmp_path: Path, capsys) -> None:
+    scene, path = scene_file
+    straight = tmp_path / "straight"
+    assert cli_edit(scene_file, models, straight) == 0, capsys.readouterr().err
+
+    config = load_edit_config("sd-mvdream", overrides(models), roi=scene.roi_spec, prompt="a V* horse", seed=3,
+                              iterations=2)  # fmt: skip
+    first = tmp_path / "api"
+    result = run_edit(path, config, out_dir=first, pipeline_label="sd-mvdream")
+    assert result.report["loss_curve"]["guidance"] == ["primary", "regularizer"]
+    code = main(["--quiet", "edit", "--resume", str(first), "--iterations", "4"])
+    assert code == 0, capsys.readouterr().err
+    assert (first / "edited.ply").read_bytes() == (straight / "edited.ply").read_bytes()
