@@ -24,12 +24,16 @@ log-scales and opacity logits.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import torch
 from torch import Tensor
 
 from gaussedit.cameras.camera import Cameras
+from gaussedit.errors import ConfigError
+
+if TYPE_CHECKING:
+    from gaussedit.concepts.concept import Concept, ConceptTrainingParts
 
 RENDER_MODES = ("RGB", "D", "ED", "RGB+D", "RGB+ED")
 
@@ -216,6 +220,20 @@ class Denoiser(Protocol):
         ...
 
 
+@runtime_checkable
+class ConceptSupport(Protocol):
+    """How a model takes personalised concept tokens (:mod:`gaussedit.concepts`); optional for model plugins."""
+
+    def apply(self, model: "DiffusionModel", concept: "Concept") -> "DiffusionModel":
+        """A new model that knows ``concept.token`` (tokenizer and embedding table) and uses its attention weights;
+        prompts without the token must give bit-identical conditioning."""
+        ...
+
+    def training_parts(self, model: "DiffusionModel", token: str, rows: int) -> "ConceptTrainingParts":
+        """Differentiable pieces for learning a concept with ``rows`` embedding rows under ``token``."""
+        ...
+
+
 @dataclass
 class DiffusionModel:
     """A diffusion model as SDS and SDEdit see it: what every model plugin (mock, ONNX, torch) builds.
@@ -232,6 +250,9 @@ class DiffusionModel:
         name: for logs and run reports.
         frames: number of consecutive images that form one sample and share one timestep (MVDream: 4 views of
             one object); SDS needs a batch that is a multiple of it. 1 for single-image models.
+        fingerprint: identifies the base weights (e.g. a hash of the export's files); concepts record it.
+        concepts: the model's :class:`ConceptSupport`, or None when it takes no concept tokens.
+        concept: the concept applied to this instance (None for a base model).
     """
 
     denoiser: Denoiser
@@ -243,6 +264,21 @@ class DiffusionModel:
     multiview: bool = False
     name: str = "model"
     frames: int = 1
+    fingerprint: str = ""
+    concepts: ConceptSupport | None = field(default=None, repr=False)
+    concept: "Concept | None" = field(default=None, repr=False)
+
+    def with_concept(self, concept: "Concept") -> "DiffusionModel":
+        """A new model that understands ``concept.token`` (see :class:`ConceptSupport`).
+
+        Raises:
+            ConfigError: the model takes no concept tokens, or the concept was learned on another model.
+        """
+        if self.concepts is None:
+            raise ConfigError(f"model {self.name!r} does not support concept tokens; use a model that does "
+                              "(sd-onnx, a torch-module model, mock-concept)")  # fmt: skip
+        concept.check_base(self.fingerprint, self.name)
+        return self.concepts.apply(self, concept)
 
 
 @dataclass

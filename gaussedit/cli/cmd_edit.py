@@ -47,6 +47,13 @@ def _register_edit(sub: argparse._SubParsersAction) -> None:
         "--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE",
         help="override any pipeline key, e.g. --set edit.lr.means=0.002 (repeatable)",
     )  # fmt: skip
+    p.add_argument(
+        "--image", metavar="PATH",
+        help="image prompt: learn a concept token from this reference image (or folder of images) with the "
+        "pipeline's model, cached, then edit with it; needs --category, the prompt names it as prompt.concept_token",
+    )  # fmt: skip
+    p.add_argument("--category", metavar="WORD", help='category word of the image prompt, e.g. "horse"')
+    p.add_argument("--concept-steps", type=int, default=250, metavar="N", help="learning steps for --image (250)")
     p.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its newest checkpoint")
     p.add_argument("--force", action="store_true", help="write into a non-empty --out folder")
     p.set_defaults(func=run_edit_command)
@@ -86,7 +93,8 @@ def run_edit_command(args: argparse.Namespace) -> int:
     if args.resume:
         conflicting = [
             flag for flag, value in (("--config", args.config), ("--roi", args.roi), ("--prompt", args.prompt),
-                                     ("--seed", args.seed), ("--set", args.overrides), ("--force", args.force))
+                                     ("--seed", args.seed), ("--set", args.overrides), ("--force", args.force),
+                                     ("--image", args.image), ("--category", args.category))
             if value
         ]  # fmt: skip
         if conflicting:
@@ -112,8 +120,11 @@ def run_edit_command(args: argparse.Namespace) -> int:
                 f"missing {', '.join(missing)}: usage is gaussedit edit SCENE --config PIPELINE --roi SPEC "
                 "--prompt TEXT --out DIR (or gaussedit edit --resume DIR)"
             )
+        overrides = list(args.overrides)
+        if args.image or args.category:
+            overrides += _image_prompt(args, quiet)
         config = load_edit_config(
-            args.config, args.overrides, roi=args.roi, prompt=args.prompt, seed=args.seed, iterations=args.iterations
+            args.config, overrides, roi=args.roi, prompt=args.prompt, seed=args.seed, iterations=args.iterations
         )
         try:
             result = run_edit(
@@ -124,6 +135,19 @@ def run_edit_command(args: argparse.Namespace) -> int:
             return _interrupted("edit", exc)
     _log_done(result)
     return 0
+
+
+def _image_prompt(args: argparse.Namespace, quiet: bool) -> list[str]:
+    """``--set`` overrides that use the concept learned (or cached) from ``--image`` for ``--category``."""
+    from gaussedit.cli.cmd_concept import primary_model
+    from gaussedit.concepts.cache import learn_cached
+    from gaussedit.concepts.learn import LearnConfig
+
+    if not (args.image and args.category):
+        raise GaussEditError("--image and --category go together: pass both (e.g. --image ref.png --category horse)")
+    model = primary_model(args.config, args.overrides)
+    path = learn_cached(model, args.image, args.category, LearnConfig(steps=args.concept_steps), progress=not quiet)
+    return [f"concept.path={str(path)!r}", f"prompt.category={args.category!r}"]
 
 
 def _resume_config(run_dir: Path, iterations: int):

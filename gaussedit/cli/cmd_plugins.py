@@ -17,7 +17,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "status. A plugin that fails to import is listed as broken with its error; the command still exits 0.",
     )
     p.add_argument("--json", action="store_true", help="print a JSON list instead of a table")
-    p.add_argument("--kind", help="only this kind (renderer, guidance, model, sampler, refiner, view_sampler, hooks)")
+    p.add_argument(
+        "--kind", help="only this kind (renderer, guidance, model, sampler, refiner, view_sampler, concept, hooks)"
+    )
     p.set_defaults(func=run)
 
 

@@ -13,6 +13,7 @@ Top-level keys of a pipeline file and the dataclass that validates each (all str
     [regularizer]   name = "sds" ...            # optional ComponentRef, kind "guidance" (category-guided)
     [view_sampler]  name = "orbit" ...          # ComponentRef, kind "view_sampler"
     [regularizer_views] name = "ring" ...       # optional ComponentRef, kind "view_sampler" (regulariser steps)
+    [concept]       path = "concept.safetensors" # optional ComponentRef, kind "concept" (a path alone: "file")
     [init]          ...                         # InitConfig (gaussedit.edit.initialize)
     [prompt]        ...                         # PromptConfig
     [edit]          ...                         # EditConfig (+ [edit.lr], [edit.timesteps], [edit.regularizer],
@@ -34,7 +35,7 @@ from gaussedit.config import ComponentRef, load_pipeline_mapping, normalize_comp
 from gaussedit.edit.initialize import InitConfig, validate_init_config
 from gaussedit.errors import ConfigError
 
-COMPONENT_KEYS = ("renderer", "guidance", "regularizer", "view_sampler", "regularizer_views")
+COMPONENT_KEYS = ("renderer", "guidance", "regularizer", "view_sampler", "regularizer_views", "concept")
 """Top-level sections that name a component (``name`` + parameters)."""
 
 # Nested tables reject unknown keys even where the strict key check cannot see them (inside ``X | None``).
@@ -303,6 +304,7 @@ class EditPipelineConfig:
     regularizer: ComponentRef | None = None
     view_sampler: ComponentRef = field(default_factory=lambda: ComponentRef("orbit"))
     regularizer_views: ComponentRef | None = None
+    concept: ComponentRef | None = None
     init: InitConfig = field(default_factory=InitConfig)
     prompt: PromptConfig = field(default_factory=PromptConfig)
     edit: EditConfig = field(default_factory=EditConfig)
@@ -363,6 +365,10 @@ def load_edit_config(
 
 def edit_config_from_mapping(data: Mapping[str, Any], label: str = "pipeline") -> EditPipelineConfig:
     """Validate a pipeline mapping in the TOML layout (flat component tables)."""
+    data = dict(data)
+    concept = data.get("concept")
+    if isinstance(concept, Mapping) and "name" not in concept and "path" in concept:
+        data["concept"] = {"name": "file", **concept}  # [concept] path = "..." is the built-in "file" plugin
     try:
         normalized = normalize_components(data, COMPONENT_KEYS)
         config = validate_dataclass(EditPipelineConfig, normalized)

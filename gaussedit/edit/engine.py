@@ -43,6 +43,7 @@ from gaussedit.cameras.camera import Cameras
 from gaussedit.config import config_to_dict
 from gaussedit.edit import checkpoint as ckpt
 from gaussedit.edit.config import EditPipelineConfig, edit_config_from_dict, load_edit_config
+from gaussedit.edit.concepts import apply_concept, build_concept, check_resume_concept, concept_summary
 from gaussedit.edit.densify import DensifyStats, densify_and_prune, is_densify_step, remap_adam_state
 from gaussedit.edit.initialize import initialize_edit
 from gaussedit.edit.progress import LoopProgress
@@ -227,6 +228,8 @@ class EditEngine:
         self.sh_degree = self.input_scene.sh_degree
         self.dtype = self.input_scene.dtype
         self._build_components()  # before the ROI split: a config mistake fails before any heavy work
+        if self.concept is not None:
+            self.prompts = build_prompts(config.prompt, self.concept)
         self.split = split_scene(self.input_scene, self.roi)
         init = initialize_edit(self.split, config.init, make_generator(config.seed, STREAM_INIT))
         self.untouched = init.untouched
@@ -262,6 +265,9 @@ class EditEngine:
         self.view_sampler = reg.create(
             "view_sampler", cfg.view_sampler.name, cfg.view_sampler.params, ctx, where="view_sampler"
         )
+        self.concept = build_concept(cfg, reg, ctx)
+        if self.concept is not None:
+            self.guidance = apply_concept(self.guidance, self.concept)
         self.regularizer_views = None
         if (views := cfg.regularizer_views) is not None:
             self.regularizer_views = reg.create(
@@ -457,6 +463,7 @@ class EditEngine:
             "pipeline": self.pipeline_label,
             "scene_path": str(self.scene_path) if self.scene_path else None,
             "scene_fingerprint": self.fingerprint,
+            "concept": concept_summary(self.concept),
             "roi": self.roi.to_spec(),
             "n_edit_initial": self.n_edit_initial,
             "loss_curve": self.loss_curve,
@@ -496,6 +503,9 @@ class EditEngine:
             raise ckpt.CheckpointError(
                 "the checkpoint was made from a different input scene; pass the scene the run started from"
             )
+        refusal = check_resume_concept(state.get("concept"), self.concept)
+        if refusal is not None:
+            raise ckpt.CheckpointError(refusal)
         stored = dict(state.get("config", {}))
         with contextlib.suppress(ConfigError):  # fill keys added since the checkpoint was written with defaults
             stored = config_to_dict(edit_config_from_dict(stored, "checkpoint"))
@@ -678,6 +688,7 @@ class EditEngine:
             "seed": cfg.seed,
             "roi": self.roi.to_spec(),
             "prompts": self.prompts.as_dict(),
+            "concept": concept_summary(self.concept),
             "scene": {
                 "path": str(self.scene_path) if self.scene_path else None,
                 "fingerprint": self.fingerprint,

@@ -12,11 +12,15 @@ Example: object "V* horse", category "horse", local "a OBJECT", global "a OBJECT
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from gaussedit.edit.config import PromptConfig
 from gaussedit.errors import ConfigError
-from gaussedit.guidance.prompts import PromptTemplate, category_prompt
+from gaussedit.guidance.prompts import PromptTemplate, category_prompt, with_concept_token
 from gaussedit.protocols import Prompt
+
+if TYPE_CHECKING:
+    from gaussedit.concepts.concept import Concept
 
 
 @dataclass(frozen=True)
@@ -48,8 +52,12 @@ def default_category(object_text: str, concept_token: str) -> str:
     return words[-1].strip(".,;:!?") if words else ""
 
 
-def build_prompts(config: PromptConfig) -> EditPrompts:
+def build_prompts(config: PromptConfig, concept: "Concept | None" = None) -> EditPrompts:
     """Expand the templates of ``config``.
+
+    With a learned ``concept`` the local and global prompts name its token instead of ``prompt.concept_token``
+    ("a V* horse" -> "a <v1> horse"), and its category is the default category word; the regulariser's prompt
+    has the category word either way.
 
     Raises:
         ConfigError: no object description (``prompt.object`` / ``--prompt``) while a template uses OBJECT, or an
@@ -60,11 +68,15 @@ def build_prompts(config: PromptConfig) -> EditPrompts:
     object_text = " ".join(config.object.split())
     if not object_text and "OBJECT" in config.local_template + config.global_template:
         raise ConfigError("no prompt given: pass --prompt TEXT (e.g. --prompt \"a red sphere\") or set prompt.object")
-    category = config.category.strip() or default_category(object_text, config.concept_token)
+    category = config.category.strip() or (concept.category if concept is not None else "")
+    category = category or default_category(object_text, config.concept_token)
     local = PromptTemplate(config.local_template, config.negative).expand(object_text, category)
     global_ = PromptTemplate(config.global_template or config.local_template, config.negative).expand(
         object_text, category
     )
+    if concept is not None:
+        local = with_concept_token(local, config.concept_token, concept.token)
+        global_ = with_concept_token(global_, config.concept_token, concept.token)
     reg_template = PromptTemplate(config.regularizer_template or config.local_template, config.negative)
     regularizer = category_prompt(reg_template.expand(object_text, category), config.concept_token, category)
     return EditPrompts(local=local, global_=global_, regularizer=regularizer, category=category)

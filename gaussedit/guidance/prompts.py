@@ -162,3 +162,14 @@ def category_prompt(prompt: Prompt, concept_token: str = DEFAULT_CONCEPT_TOKEN, 
         text=to_category_prompt(prompt.text, concept_token, category),
         negative=to_category_prompt(prompt.negative, concept_token, category),
     )
+
+
+def with_concept_token(prompt: Prompt, concept_token: str, token: str) -> Prompt:
+    """The prompt with the placeholder ``concept_token`` ("V*", a whole word) replaced by a learned concept's token
+    ("<v1>"), in the text and the negative prompt."""
+    if not concept_token or concept_token == token:
+        return prompt
+    pattern = re.compile(r"(?<![A-Za-z0-9_*])" + re.escape(concept_token) + r"(?![A-Za-z0-9_*])")
+    return Prompt(
+        text=pattern.sub(lambda _: token, prompt.text), negative=pattern.sub(lambda _: token, prompt.negative)
+    )

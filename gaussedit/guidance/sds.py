@@ -235,6 +235,10 @@ class ScoreDistillation:
             raise ConfigError(f"model {model.name!r} declares frames = {self.frames}; it must be at least 1")
         self._text_cache: dict[str, Tensor] = {}
 
+    def with_concept(self, concept: Any) -> "ScoreDistillation":
+        """The same guidance over ``model.with_concept(concept)`` (a new model, so a fresh text cache)."""
+        return ScoreDistillation(self.model.with_concept(concept), self.config)
+
     # ------------------------------------------------------------------ helpers
     def encode_text(self, text: str) -> Tensor:
         """(1, ...) conditioning of one prompt string, cached per string, no grad."""

@@ -382,3 +382,14 @@ class OrthogonalDecoder(nn.Module):
 
     def forward(self, latent_sample: Tensor) -> Tensor:
         return self.proj(latent_sample)
+
+
+def tiny_clip_tokenizer(words: Iterable[str] = TINY_WORDS, *, max_length: int = 77):
+    """The tiny CLIP tokenizer built in memory (no files): the same ids as :func:`write_tiny_clip_tokenizer`."""
+    from gaussedit.models.tokenizer import DEFAULT_SPECIAL, ClipTokenizer, build_clip_pipeline, configure_length
+
+    vocab, merges = tiny_clip_vocab(words)
+    special = dict(DEFAULT_SPECIAL)
+    tok = build_clip_pipeline(vocab, merges, special)
+    base = ClipTokenizer(tok, max_length, special["pad_token"], special["bos_token"], special["eos_token"])
+    return configure_length(tok, max_length, base)

@@ -91,7 +91,16 @@ class ClipTokenizer:
 
     def with_max_length(self, max_length: int) -> "ClipTokenizer":
         """The same tokenizer padding/truncating to another length (an encoder with a static sequence axis)."""
-        return _configure(self.tokenizer.__class__.from_str(self.tokenizer.to_str()), max_length, self)
+        return configure_length(self.tokenizer.__class__.from_str(self.tokenizer.to_str()), max_length, self)
+
+    def copy(self) -> "ClipTokenizer":
+        """An independent copy (adding a token to it leaves this one unchanged)."""
+        return self.with_max_length(self.max_length)
+
+    def content_ids(self, text: str) -> list[int]:
+        """The ids of ``text``'s own pieces: no start, end or padding tokens."""
+        special = {self.bos_id, self.eos_id, self.pad_id}
+        return [i for i in self.tokenizer.encode(text).ids if i not in special]
 
     def add_token(self, token: str) -> int:
         """Add ``token`` as one unsplittable token (a concept token such as ``<v1>``); return its id."""
@@ -100,11 +109,12 @@ class ClipTokenizer:
         existing = self.tokenizer.token_to_id(token)
         if existing is not None:
             return int(existing)
-        self.tokenizer.add_tokens([AddedToken(token, single_word=False, normalized=False)])
+        self.tokenizer.add_tokens([AddedToken(token, single_word=True, normalized=False)])
         return int(self.tokenizer.token_to_id(token))
 
 
-def _configure(tok: Any, max_length: int, like: "ClipTokenizer") -> ClipTokenizer:
+def configure_length(tok: Any, max_length: int, like: "ClipTokenizer") -> ClipTokenizer:
+    """``tok`` truncated and padded to ``max_length`` with the special tokens of ``like``."""
     pad_id = tok.token_to_id(like.pad_token)
     tok.enable_truncation(max_length=max_length)
     tok.enable_padding(length=max_length, pad_id=int(pad_id), pad_token=like.pad_token)
@@ -208,4 +218,4 @@ def load_clip_tokenizer(folder: str | Path, max_length: int | None = None) -> Cl
         if tok.token_to_id(special[key]) is None:
             raise ConfigError(f"{folder}: the {key} {special[key]!r} is not in the vocabulary; fix its config files")
     base = ClipTokenizer(tok, length, special["pad_token"], special["bos_token"], special["eos_token"], folder)
-    return _configure(tok, length, base)
+    return configure_length(tok, length, base)

@@ -127,7 +127,7 @@ class Registry:
         """Build a component: validate its params, then ``spec.build(config, context)``.
 
         Args:
-            kind: "renderer", "guidance", "model", "sampler", "refiner" or "view_sampler".
+            kind: "renderer", "guidance", "model", "sampler", "refiner", "view_sampler" or "concept".
             name: the entry-point name.
             params: parameters from the pipeline config (validated strictly).
             context: build context; a default CPU one with this registry when omitted. With a context, a component

@@ -28,8 +28,12 @@ KINDS: dict[str, str] = {
     "sampler": "gaussedit.samplers",
     "refiner": "gaussedit.refiners",
     "view_sampler": "gaussedit.view_samplers",
+    "concept": "gaussedit.concepts",
 }
-"""Component kind -> entry-point group. Hook implementations use the separate group ``gaussedit.hooks``."""
+"""Component kind -> entry-point group. Hook implementations use the separate group ``gaussedit.hooks``.
+
+A ``"concept"`` component builds a :class:`~gaussedit.concepts.concept.Concept` (a personalised token V*); the
+built-in ``file`` reads one from a concept file (:data:`gaussedit.concepts.files.FILE_SPEC`)."""
 
 HOOKS_GROUP = "gaussedit.hooks"
 
@@ -64,7 +68,7 @@ class ComponentSpec(Generic[C]):
     """The object a plugin exports under an entry point.
 
     Attributes:
-        kind: one of :data:`KINDS` ("renderer", "guidance", "model", ...).
+        kind: one of :data:`KINDS` ("renderer", "guidance", "model", ..., "concept").
         description: one line shown by ``gaussedit plugins``.
         config: a dataclass type whose fields are the component's parameters (all with defaults unless the
             parameter is required); the pipeline file is validated against it.
