@@ -90,3 +90,31 @@ def test_api_matches_cli_and_resume_gives_the_same_bytes(scene_file, models, tmp
     code = main(["--quiet", "edit", "--resume", str(first), "--iterations", "4"])
     assert code == 0, capsys.readouterr().err
     assert (first / "edited.ply").read_bytes() == (straight / "edited.ply").read_bytes()
+
+
+def test_image_prompt_edit_with_the_tiny_models_resumes_to_the_same_bytes(
+    scene_file, models, tmp_path: Path, monkeypatch, capsys
+) -> None:
+    import numpy as np
+    from PIL import Image
+
+    monkeypatch.setenv("GAUSSEDIT_CACHE_DIR", str(tmp_path / "cache"))
+    ref = tmp_path / "ref.png"
+    Image.fromarray(np.full((48, 48, 3), (200, 60, 30), dtype=np.uint8)).save(ref)
+    image = ("--image", str(ref), "--category", "horse", "--concept-steps", "3")
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    assert cli_edit(scene_file, models, straight, *image) == 0, capsys.readouterr().err
+    report = json.loads((straight / "report.json").read_text())
+    assert report["prompts"]["local"]["text"] == "a <v1> horse"
+    assert report["prompts"]["regularizer"]["text"] == "a horse"
+    assert report["concept"]["attention_layers"] == 2  # the tiny UNet's attn2.to_k and attn2.to_v
+    assert len(list((tmp_path / "cache" / "concepts").iterdir())) == 1
+
+    scene, path = scene_file
+    args = ["--quiet", "edit", str(path), "--config", "sd-mvdream", "--roi", scene.roi_spec, "--prompt", "a V* horse",
+            "--iterations", "2", "--seed", "3", "--out", str(split), *image]  # fmt: skip
+    for item in overrides(models):
+        args += ["--set", item]
+    assert main(args) == 0, capsys.readouterr().err
+    assert main(["--quiet", "edit", "--resume", str(split), "--iterations", "4"]) == 0, capsys.readouterr().err
+    assert (split / "edited.ply").read_bytes() == (straight / "edited.ply").read_bytes()

@@ -21,6 +21,10 @@ rank is a one-line error), dtypes are cast at the boundary (fp16 and fp32 export
 the timestep is float or int64, a vector (B,) or one scalar (then one call per distinct timestep), and the batch
 axis is dynamic or static (then the batch runs in chunks of that size). The noise schedule and prediction type
 come from ``scheduler/scheduler_config.json`` and the latent scaling from the VAE's ``config.json`` when present.
+
+Both models take concept tokens (:mod:`gaussedit_onnx.concepts`): ``model.with_concept(concept)`` extends the
+text encoder's token table and replaces the UNet's cross-attention K/V weights through onnxruntime initializer
+overrides, and ``model.fingerprint`` (:func:`~gaussedit_onnx.concepts.export_fingerprint`) identifies the export.
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ from gaussedit.models.torch_modules import SD15_SCALING_FACTOR, LatentScaling, M
 from gaussedit.protocols import DiffusionModel
 from gaussedit.registry.spec import BuildContext, ComponentSpec
 from gaussedit.samplers.schedule import SCHEDULE_KEYS, STABLE_DIFFUSION_SCHEDULE, NoiseSchedule
+from gaussedit_onnx.concepts import OnnxConceptSupport, export_fingerprint
 from gaussedit_onnx.decoded_target import DecodedTargetEncoder
 from gaussedit_onnx.graph import load_model, without_random_ops
 from gaussedit_onnx.layout import ACCEPTED_LAYOUTS, ExportFolder, find_export
@@ -413,6 +418,8 @@ def load_onnx_model(
         multiview=multiview,
         name=f"{what}:{export.root.name}",
         frames=frames,
+        fingerprint=export_fingerprint(export),
+        concepts=OnnxConceptSupport(export, config, device),
     )
 
 

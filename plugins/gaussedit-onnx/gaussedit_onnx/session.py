@@ -4,6 +4,11 @@
 int32 ...) and returns float outputs as float32 torch tensors, so callers never see the graph's precision.
 Providers and thread counts are explicit parameters; a provider that this onnxruntime build lacks is a
 ConfigError that says which package brings it (CUDA needs ``onnxruntime-gpu``).
+
+``initializers`` replaces initializer values when the session is created (onnxruntime's
+``SessionOptions.add_initializer``), without touching the graph or the files: concept tokens
+(:mod:`gaussedit_onnx.concepts`) extend the token-embedding table and swap cross-attention weights this way.
+onnxruntime reads the values from the numpy buffers for the session's whole life, so the session keeps them.
 """
 
 from __future__ import annotations
@@ -98,6 +103,11 @@ class OnnxSession:
         label: for messages ("unet/model.onnx").
         providers: execution providers in priority order.
         intra_op_threads, inter_op_threads: onnxruntime thread pools (0 = onnxruntime's default).
+        initializers: initializer name -> value to use instead of the graph's (in the graph's dtype; the shape
+            may differ where the graph allows it, e.g. an embedding table with more rows). onnxruntime ignores
+            names the graph lacks: callers pass names read from the graph.
+        disabled_optimizers: onnxruntime graph optimizers to turn off (e.g. ``("ConstantFolding",)`` when an
+            overridden initializer feeds a foldable node: folding would bake the graph's own value in).
 
     Attributes:
         inputs, outputs: name -> :class:`TensorSpec`, in graph order.
@@ -111,6 +121,8 @@ class OnnxSession:
         providers: Sequence[str] = ("CPUExecutionProvider",),
         intra_op_threads: int = 0,
         inter_op_threads: int = 0,
+        initializers: Mapping[str, np.ndarray] | None = None,
+        disabled_optimizers: Sequence[str] = (),
     ) -> None:
         import onnxruntime as ort
 
@@ -119,9 +131,19 @@ class OnnxSession:
         options.intra_op_num_threads = int(intra_op_threads)
         options.inter_op_num_threads = int(inter_op_threads)
         options.log_severity_level = 3
+        # onnxruntime reads overridden initializers from these buffers for as long as the session lives: keep both.
+        self._initializer_values: list[tuple[np.ndarray, Any]] = []
+        for name, value in (initializers or {}).items():
+            array = np.ascontiguousarray(value)
+            ort_value = ort.OrtValue.ortvalue_from_numpy(array)
+            options.add_initializer(name, ort_value)
+            self._initializer_values.append((array, ort_value))
         source = model if isinstance(model, bytes) else str(model)
+        extra = {"disabled_optimizers": list(disabled_optimizers)} if disabled_optimizers else {}
         try:
-            self.session = ort.InferenceSession(source, sess_options=options, providers=check_providers(providers))
+            self.session = ort.InferenceSession(
+                source, sess_options=options, providers=check_providers(providers), **extra
+            )
         except ConfigError:
             raise
         except Exception as exc:  # onnxruntime raises its own exception types for unreadable graphs

@@ -14,6 +14,8 @@ Conventions:
 - Float initializers become ``nn.Parameter`` s (``requires_grad=trainable``) in :attr:`OnnxTwin.params`; other
   initializers and the tensors of ``Constant`` nodes become buffers of :attr:`OnnxTwin.consts`. The keys there are
   sanitized ONNX names; use :meth:`OnnxTwin.get_initializer` / :meth:`OnnxTwin.set_initializer` with the ONNX name.
+  ``twin.run(feeds, overrides={name: tensor})`` evaluates with other values for some initializers (one call, not
+  copied, so gradients reach them; e.g. a token-embedding table with extra rows, or learned attention weights).
 - ``compute_dtype`` (default float32): float16, bfloat16 and float32 tensors are all evaluated in it (an fp16
   export runs in float32, ``Cast(to=FLOAT16)`` casts to float32); float64 stays float64; None = the graph's own
   dtypes. Integer and bool inputs keep the dtype they are given (int32 vs int64 ``input_ids`` both work).
@@ -382,8 +384,18 @@ class OnnxTwin(nn.Module):
                                f"{node.name!r}, which has {len(node.outputs)}")
         return list(outs)
 
-    def run(self, feeds: Mapping[str, Any], *, keep_all: bool = False) -> dict[str, Tensor]:
+    def run(self, feeds: Mapping[str, Any], *, keep_all: bool = False,
+            overrides: Mapping[str, Tensor] | None = None) -> dict[str, Tensor]:
         """Evaluate the graph on ``feeds`` (input name -> tensor / numpy array).
+
+        Args:
+            feeds: graph input name -> value.
+            keep_all: return every value (see Returns).
+            overrides: initializer ONNX name -> the tensor to use instead of the stored one, for this call only.
+                The tensor itself is used (moved or cast only where its device or dtype differ from the stored
+                one's evaluation dtype; both are differentiable), so gradients flow into it; its shape may differ
+                from the stored one's (e.g. an embedding table with extra rows), its rank may not. The stored
+                initializers are not modified.
 
         Returns:
             graph output name -> tensor; with ``keep_all``, every value: the graph inputs and every node output
@@ -400,6 +412,8 @@ class OnnxTwin(nn.Module):
         device = self._device(feeds)
         ctx = self._context(device)
         env: dict[str, Tensor] = {name: self.get_initializer(name) for name in self._store}
+        for name, value in (overrides or {}).items():
+            env[name] = self._override_value(name, value, device)
         for name, value in feeds.items():
             dtype = self._input_dtypes.get(name)
             if name in self._store:
@@ -420,6 +434,18 @@ class OnnxTwin(nn.Module):
             initializers = set(self._initializers) - set(feeds)
             return {k: v for k, v in env.items() if k not in initializers}
         return {name: env[name] for name in self.output_names}
+
+    def _override_value(self, name: str, value: Any, device: torch.device) -> Tensor:
+        """An initializer override as evaluated: on ``device``, in the stored tensor's dtype, not copied otherwise."""
+        if name not in self._initializers:
+            raise ConfigError(f"{self.name}: cannot override {name!r}: the graph has no initializer of that name; see "
+                              "initializer_names()")
+        stored = self.get_initializer(name)
+        t = value if isinstance(value, Tensor) else numpy_to_torch(np.asarray(value))
+        if t.dim() != stored.dim() or t.is_floating_point() != stored.is_floating_point():
+            raise ConfigError(f"{self.name}: override of {name!r} is {tuple(t.shape)} {t.dtype}; the initializer is "
+                              f"{tuple(stored.shape)} {stored.dtype} (same rank and kind of dtype needed)")
+        return t.to(device=device, dtype=stored.dtype)
 
     def forward(self, *args: Any, **kwargs: Any) -> tuple[Tensor, ...]:
         """Evaluate the graph: inputs by position (``input_names`` order) or keyword; outputs in graph order."""
