@@ -314,12 +314,40 @@ class Sampler(Protocol):
 
 @runtime_checkable
 class Refiner(Protocol):
-    """Img2img refinement of rendered views (GaussEdit stage 3, SDEdit-style)."""
+    """Img2img refinement of rendered views (GaussEdit stage 3, SDEdit-style: noise the renders part of the way,
+    then denoise them towards the prompt). The core one is :class:`gaussedit.refine.sdedit.SDEditRefiner`.
+
+    Attributes (optional, read with ``getattr``):
+        frames: consecutive images per sample of the underlying model (MVDream: 4); the batch must be a multiple.
+        multiview: True when the refiner uses the camera poses.
+    """
 
     def refine(
-        self, images: Tensor, prompt: Prompt, cameras: Cameras, *, strength: float, generator: torch.Generator
+        self,
+        images: Tensor,
+        prompt: Prompt,
+        cameras: Cameras,
+        *,
+        strength: float,
+        generator: torch.Generator,
+        context: dict[str, Any] | None = None,
     ) -> Tensor:
-        """(B, H, W, 3) renders in [0, 1] -> (B, H, W, 3) refined images in [0, 1], no gradient."""
+        """Refined versions of a batch of renders.
+
+        Args:
+            images: (B, H, W, 3) float renders in [0, 1] (channel last); they need no gradient.
+            prompt: what the refined images should show (``negative`` is the unconditional prompt).
+            cameras: the B cameras the images were rendered from.
+            strength: noise level in (0, 1]: the fraction of the denoising schedule that is run (0 would return
+                the input, 1 starts from pure noise).
+            generator: seeded generator; the only source of randomness (same seed, same bytes).
+            context: scene facts (keys in :data:`SCENE_CONTEXT_KEYS`), as :class:`Guidance` and
+                :class:`Denoiser` get them: the scene frame and the mocks' ROI and backgrounds. Unknown keys must
+                be ignored.
+
+        Returns:
+            (B, H, W, 3) float refined images in [0, 1], same size, dtype and device as ``images``, no gradient.
+        """
         ...
 
 

@@ -20,6 +20,7 @@ EXIT_INTERRUPTED = 130
 DEMO_OUT = "demo-output"
 DEMO_PROMPT = "a red sphere"
 DEMO_ITERATIONS = 1200
+DEMO_REFINE = 100
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -65,7 +66,8 @@ def _register_demo(sub: argparse._SubParsersAction) -> None:
         help="edit the built-in demo scene (a cube on a ground plane -> 'a red sphere') with mock guidance",
         description="Build a procedural scene (a cube on a checkerboard ground plane), edit the cube into "
         f"'{DEMO_PROMPT}' with the built-in 'mock' pipeline (CPU renderer, mock guidance, no downloads), and write "
-        "input.ply, edited.ply, before.png, after.png, report.json and checkpoints/ to --out.",
+        "input.ply, edited.ply, before.png, after.png, report.json and checkpoints/ to --out. It runs all three "
+        f"stages: initialization, the SDS loop, then {DEMO_REFINE} texture-refinement steps (see docs/refine.md).",
     )
     p.add_argument("--out", "-o", default=DEMO_OUT, metavar="DIR", help=f"output folder (default {DEMO_OUT})")
     p.add_argument(
@@ -170,7 +172,8 @@ def _log_done(result) -> None:
 
 
 def demo_config(iterations: int, seed: int, prompt: str, roi: str):
-    """The demo's pipeline: built-in ``mock`` with the timestep milestone at half the iterations."""
+    """The demo's pipeline: built-in ``mock`` with the timestep milestone at half the iterations and all three stages
+    (``DEMO_REFINE`` texture-refinement steps after the SDS loop)."""
     from gaussedit.edit import load_edit_config
 
     if iterations < 1:
@@ -178,7 +181,7 @@ def demo_config(iterations: int, seed: int, prompt: str, roi: str):
     milestone = max(1, iterations // 2)
     return load_edit_config(
         "mock",
-        [f"edit.timesteps.milestones=[{milestone}]", "edit.checkpoint_every=100"],
+        [f"edit.timesteps.milestones=[{milestone}]", "edit.checkpoint_every=100", f"refine.iterations={DEMO_REFINE}"],
         roi=roi,
         prompt=prompt,
         seed=seed,

@@ -14,6 +14,9 @@ Top-level keys of a pipeline file and the dataclass that validates each (all str
     [view_sampler]  name = "orbit" ...          # ComponentRef, kind "view_sampler"
     [regularizer_views] name = "ring" ...       # optional ComponentRef, kind "view_sampler" (regulariser steps)
     [concept]       path = "concept.safetensors" # optional ComponentRef, kind "concept" (a path alone: "file")
+    [refiner]       name = "sdedit" ...         # optional ComponentRef, kind "refiner" (stage 3's targets)
+    [refine]        ...                         # RefineConfig (stage 3: texture refinement; iterations 0 = off)
+    [export]        ...                         # ExportConfig (mesh export of the edited object)
     [init]          ...                         # InitConfig (gaussedit.edit.initialize)
     [prompt]        ...                         # PromptConfig
     [edit]          ...                         # EditConfig (+ [edit.lr], [edit.timesteps], [edit.regularizer],
@@ -35,7 +38,7 @@ from gaussedit.config import ComponentRef, load_pipeline_mapping, normalize_comp
 from gaussedit.edit.initialize import InitConfig, validate_init_config
 from gaussedit.errors import ConfigError
 
-COMPONENT_KEYS = ("renderer", "guidance", "regularizer", "view_sampler", "regularizer_views", "concept")
+COMPONENT_KEYS = ("renderer", "guidance", "regularizer", "view_sampler", "regularizer_views", "concept", "refiner")
 """Top-level sections that name a component (``name`` + parameters)."""
 
 # Nested tables reject unknown keys even where the strict key check cannot see them (inside ``X | None``).
@@ -286,6 +289,79 @@ class EvaluationConfig:
 
 
 @dataclass
+class RefineConfig:
+    """Stage 3, texture refinement (``docs/refine.md``): targets I_d from the refiner (SDEdit) of renders of the
+    edited object, then reconstruction against them with (1 − λ) L1 + λ (1 − SSIM).
+
+    Attributes:
+        iterations: refinement steps (the paper: 0-200); 0 turns the stage off.
+        route: ``"gaussians"`` (optimise G_e's colours; the output stays a splat scene) or ``"mesh"`` (extract the
+            edited part as a mesh and optimise its vertex colours or UV texture; writes ``edited_mesh.<format>``).
+        views: refinement cameras (from the view sampler, around the ROI), each with a target.
+        heldout_views: further cameras with targets, never trained on: the report's held-out figures.
+        batch_size: views per step.
+        strength: SDEdit strength (noise level) of the targets; None: the refiner's own default.
+        resolution: (width, height) of the refinement renders; None: ``edit.resolution``.
+        refresh_every: iterative dataset update (Instruct-NeRF2NeRF): every K steps, re-make ``refresh_count``
+            targets from the current renders; 0 keeps the first targets.
+        refresh_count: targets refreshed each time.
+        ssim_weight: λ of the D-SSIM term.
+        attributes: G_e fields optimised by the ``gaussians`` route.
+        lr: Adam learning rates of the ``gaussians`` route, per attribute (the paper's stage-2 values by default).
+        mesh_resolution: density-grid resolution of the ``mesh`` route's extraction.
+        mesh_faces: simplify the mesh to about this many faces (None: as extracted).
+        texture: ``"vertex"`` (vertex colours) or ``"uv"`` (a per-face atlas texture of ``texture_size``²).
+        texture_size: atlas side in pixels.
+        mesh_lr: Adam learning rate of the vertex colours / texture.
+        checkpoint_every: write a checkpoint every K refinement steps (0: only at the end).
+        format: mesh file format of the ``mesh`` route.
+    """
+
+    __pydantic_config__ = _FORBID_EXTRA
+
+    iterations: int = 0
+    route: Literal["gaussians", "mesh"] = "gaussians"
+    views: int = 16
+    heldout_views: int = 4
+    batch_size: int = 4
+    strength: float | None = None
+    resolution: tuple[int, int] | None = None
+    refresh_every: int = 10
+    refresh_count: int = 4
+    ssim_weight: float = 0.2
+    attributes: list[str] = field(default_factory=lambda: ["sh_dc", "sh_rest"])
+    lr: LearningRates = field(default_factory=LearningRates)
+    mesh_resolution: int = 128
+    mesh_faces: int | None = None
+    texture: Literal["vertex", "uv"] = "vertex"
+    texture_size: int = 256
+    mesh_lr: float = 0.01
+    checkpoint_every: int = 50
+    format: Literal["glb", "obj", "ply"] = "glb"
+
+
+@dataclass
+class ExportConfig:
+    """Mesh export of the edited object at the end of the run (``edited_mesh.<format>``; ``docs/refine.md``).
+
+    Attributes:
+        mesh: export a mesh (the ``mesh`` refinement route writes its refined mesh either way).
+        format: ``"glb"``, ``"obj"`` or ``"ply"`` (vertex colours in all three).
+        resolution: density-grid resolution of the extraction.
+        faces: simplify to about this many faces (None: as extracted).
+        min_opacity: Gaussians below this opacity are ignored.
+    """
+
+    __pydantic_config__ = _FORBID_EXTRA
+
+    mesh: bool = False
+    format: Literal["glb", "obj", "ply"] = "glb"
+    resolution: int = 128
+    faces: int | None = None
+    min_opacity: float = 0.05
+
+
+@dataclass
 class EditPipelineConfig:
     """A whole edit pipeline (see the module docstring for the file layout).
 
@@ -305,10 +381,13 @@ class EditPipelineConfig:
     view_sampler: ComponentRef = field(default_factory=lambda: ComponentRef("orbit"))
     regularizer_views: ComponentRef | None = None
     concept: ComponentRef | None = None
+    refiner: ComponentRef | None = None
     init: InitConfig = field(default_factory=InitConfig)
     prompt: PromptConfig = field(default_factory=PromptConfig)
     edit: EditConfig = field(default_factory=EditConfig)
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
+    refine: RefineConfig = field(default_factory=RefineConfig)
+    export: ExportConfig = field(default_factory=ExportConfig)
 
 
 # ---------------------------------------------------------------------------------------------------- loading
@@ -447,9 +526,33 @@ def check_edit_config(config: EditPipelineConfig, label: str = "pipeline") -> No
         _fail(label, "edit.densify", "every and max_gaussians must be at least 1")
     if config.evaluation.rings < 1 or config.evaluation.resolution < 8:
         _fail(label, "evaluation", "rings must be at least 1 and resolution at least 8")
+    _check_refine(config, label)
     try:
         validate_init_config(config.init)
     except ConfigError as exc:
         raise ConfigError(f"{label}: {exc}") from None
     if config.device != "cpu" and not config.device.startswith(("cuda", "mps")):
         _fail(label, "device", f"expected 'cpu', 'cuda', 'cuda:N' or 'mps', got {config.device!r}")
+
+
+def _check_refine(config: EditPipelineConfig, label: str) -> None:
+    r = config.refine
+    if r.iterations < 0:
+        _fail(label, "refine.iterations", f"must be >= 0 (0 turns refinement off), got {r.iterations}")
+    if r.iterations and config.refiner is None:
+        _fail(label, "refine.iterations", "needs a [refiner] section (e.g. name = \"sdedit\") to make the targets")
+    if r.views < 1 or r.batch_size < 1 or r.heldout_views < 0:
+        _fail(label, "refine", "views and batch_size must be at least 1, heldout_views at least 0")
+    if r.strength is not None and not 0.0 < r.strength <= 1.0:
+        _fail(label, "refine.strength", f"is an SDEdit strength in (0, 1], got {r.strength}")
+    if r.resolution is not None and min(r.resolution) < 8:
+        _fail(label, "refine.resolution", f"(width, height) must be at least 8 pixels each, got {list(r.resolution)}")
+    if r.refresh_every < 0 or r.refresh_count < 0 or not 0.0 <= r.ssim_weight <= 1.0:
+        _fail(label, "refine", "refresh_every and refresh_count must be >= 0 and ssim_weight in [0, 1]")
+    bad = [a for a in r.attributes if a not in ("means", "log_scales", "quats", "opacity_logits", "sh_dc", "sh_rest")]
+    if bad or not r.attributes:
+        _fail(label, "refine.attributes", f"name Gaussian fields (sh_dc, sh_rest, opacity_logits, ...), got {r.attributes}")
+    if r.mesh_resolution < 8 or config.export.resolution < 8 or r.texture_size < 4:
+        _fail(label, "refine.mesh_resolution", "mesh grids need at least 8 cells a side and textures 4 pixels")
+    if r.checkpoint_every < 0:
+        _fail(label, "refine.checkpoint_every", f"must be >= 0, got {r.checkpoint_every}")

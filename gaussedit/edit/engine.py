@@ -44,6 +44,7 @@ from gaussedit.config import config_to_dict
 from gaussedit.edit import checkpoint as ckpt
 from gaussedit.edit.config import EditPipelineConfig, edit_config_from_dict, load_edit_config
 from gaussedit.edit.concepts import apply_concept, build_concept, check_resume_concept, concept_summary
+from gaussedit.edit.export import prepare_mesh, write_mesh
 from gaussedit.edit.densify import DensifyStats, densify_and_prune, is_densify_step, remap_adam_state
 from gaussedit.edit.initialize import initialize_edit
 from gaussedit.edit.progress import LoopProgress
@@ -53,6 +54,7 @@ from gaussedit.edit.roi import ROI, parse_roi, roi_from_mapping, split_scene
 from gaussedit.edit.schedule import STREAM_INIT, iteration_generator, make_generator, plan_step
 from gaussedit.edit.views import check_view_setup, sampler_up_axis, step_views
 from gaussedit.errors import ConfigError, GaussEditError, PluginError
+from gaussedit.refine.stage import RefineStage
 from gaussedit.registry import BuildContext, Registry
 from gaussedit.scene.gaussians import TENSOR_FIELDS, Gaussians
 
@@ -249,6 +251,9 @@ class EditEngine:
         self.loss_curve: dict[str, list[Any]] = {"step": [], "loss": [], "mode": [], "guidance": []}
         self.densify_stats = DensifyStats.zeros(self.n_edit, device=self.device)
         self._mutating = False
+        self.pending_refine: ckpt.CheckpointData | None = None
+        self.mesh_file: Path | None = None
+        self.refine_stage: RefineStage | None = None
         self.timer.seconds["setup"] += time.perf_counter() - t0
 
     # ------------------------------------------------------------------ set-up
@@ -265,9 +270,14 @@ class EditEngine:
         self.view_sampler = reg.create(
             "view_sampler", cfg.view_sampler.name, cfg.view_sampler.params, ctx, where="view_sampler"
         )
+        self.refiner = None
+        if cfg.refiner is not None:  # stage 3's target maker, sharing the loaded model through ctx's cache
+            self.refiner = reg.create("refiner", cfg.refiner.name, cfg.refiner.params, ctx, where="refiner")
         self.concept = build_concept(cfg, reg, ctx)
         if self.concept is not None:
             self.guidance = apply_concept(self.guidance, self.concept)
+            if self.refiner is not None:
+                self.refiner = apply_concept(self.refiner, self.concept)
         self.regularizer_views = None
         if (views := cfg.regularizer_views) is not None:
             self.regularizer_views = reg.create(
@@ -518,9 +528,10 @@ class EditEngine:
                 f"the checkpoint was made with another config (differs in: {', '.join(diff)}); resume without "
                 "changing the pipeline (only --iterations may change)"
             )
-        if data.step > self.config.edit.iterations:
+        optimize_step = int(state.get("optimize_step", data.step))  # refinement checkpoints count on from there
+        if optimize_step > self.config.edit.iterations:
             raise ckpt.CheckpointError(
-                f"the checkpoint is at iteration {data.step}, past --iterations {self.config.edit.iterations}"
+                f"the checkpoint is at iteration {optimize_step}, past --iterations {self.config.edit.iterations}"
             )
         threads = state.get("torch_threads")
         if threads is not None and threads != torch.get_num_threads():
@@ -540,7 +551,8 @@ class EditEngine:
         if "densify_grad_sum" in data.buffers:
             self.densify_stats = DensifyStats(data.buffers["densify_grad_sum"], data.buffers["densify_count"])
         self.loss_curve = {k: list(v) for k, v in state["loss_curve"].items()}
-        self.step = self.resumed_from = data.step
+        self.step = self.resumed_from = optimize_step
+        self.pending_refine = data if state.get("stage") == "refine" else None
         logger.info("resuming at iteration %d of %d", self.step, self.config.edit.iterations)
 
     # ------------------------------------------------------------------ the loop
@@ -592,8 +604,18 @@ class EditEngine:
                     raise self._interrupted() from None
                 bar.update(self.step, losses["loss"], mode, which)
         self.timer.seconds["loop"] += time.perf_counter() - t_loop
+        if self.config.refine.iterations:
+            if self.out_dir is not None and self.pending_refine is None:
+                self.save_checkpoint()  # the end of stage 2: a crash while refining resumes from here
+            with _SigintGuard(enabled=self.out_dir is not None) as guard:
+                try:
+                    self.refine_stage = RefineStage(self, resume=self.pending_refine)
+                    self.refine_stage.run(guard)
+                except KeyboardInterrupt:
+                    path = self.refine_stage.save_checkpoint() if self.refine_stage is not None else None
+                    raise EditInterrupted(self.step + getattr(self.refine_stage, "step", 0), path, self.out_dir) from None
         try:
-            if self.out_dir is not None:
+            if self.out_dir is not None and self.refine_stage is None:
                 self.save_checkpoint()
             return self._finish()
         except KeyboardInterrupt:  # while writing outputs: the final checkpoint (if written) resumes to them
@@ -689,6 +711,8 @@ class EditEngine:
             "roi": self.roi.to_spec(),
             "prompts": self.prompts.as_dict(),
             "concept": concept_summary(self.concept),
+            "refine": self.refine_stage.report() if self.refine_stage is not None else None,
+            "export": {"mesh": str(self.mesh_file) if self.mesh_file else None},
             "scene": {
                 "path": str(self.scene_path) if self.scene_path else None,
                 "fingerprint": self.fingerprint,
@@ -727,7 +751,9 @@ class EditEngine:
         t0 = time.perf_counter()
         final = self.scene()
         if self.out_dir is not None:
+            mesh = prepare_mesh(self)  # before any output: a degenerate mesh fails with nothing written
             save_scene(final, self.out_dir / SCENE_FILE)
+            self.mesh_file = write_mesh(mesh, self.out_dir)
             cams = self.preview_cameras()
             columns = min(self.config.edit.preview.columns, len(cams))
             for name, g in ((BEFORE_FILE, self.input_scene), (AFTER_FILE, final)):

@@ -24,8 +24,10 @@ class LoopProgress:
         log_every: without a bar, log every N iterations (0: never).
     """
 
-    def __init__(self, total: int, *, start: int = 0, enabled: bool = False, log_every: int = 50) -> None:
-        self.total, self.start, self.log_every = total, start, log_every
+    def __init__(
+        self, total: int, *, start: int = 0, enabled: bool = False, log_every: int = 50, stage: str = "edit"
+    ) -> None:
+        self.total, self.start, self.log_every, self.stage = total, start, log_every, stage
         self._t0 = time.perf_counter()
         self._progress: Any = None
         self._task: Any = None
@@ -34,7 +36,7 @@ class LoopProgress:
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
             self._progress = Progress(
-                TextColumn("[bold]edit[/bold] {task.fields[mode]:<18}"),
+                TextColumn(f"[bold]{stage}[/bold] " + "{task.fields[mode]:<18}"),
                 BarColumn(),
                 MofNCompleteColumn(),
                 TextColumn("{task.fields[rate]:>6} it/s"),
@@ -61,12 +63,13 @@ class LoopProgress:
 
     def update(self, step: int, loss: float, mode: str, guidance: str) -> None:
         """Report that iteration ``step`` (1-based) finished with ``loss``."""
-        label = mode if guidance == "primary" else f"{mode}+regularizer"
+        label = mode if guidance in ("primary", "") else f"{mode}+{guidance}"
         if self._progress is not None:
             self._progress.update(
                 self._task, completed=step, mode=label, rate=f"{self.rate(step):.2f}", loss=f"{loss:.5g}"
             )
         elif self.log_every and (step % self.log_every == 0 or step == self.total):
             logger.info(
-                "iteration %d/%d  loss %.5g  (%s)  %.2f it/s", step, self.total, loss, label, self.rate(step)
+                "%s iteration %d/%d  loss %.5g  (%s)  %.2f it/s", self.stage, step, self.total, loss, label,
+                self.rate(step),
             )

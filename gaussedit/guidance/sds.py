@@ -10,7 +10,8 @@ Every diffusion model (mock, ONNX, torch) plugs in as a :class:`~gaussedit.proto
    form one sample, MVDream) gets B / F timesteps, each repeated for F consecutive images (B must be a multiple
    of F); with F = 1 that is one timestep per image;
 3. ε̂ = ε_u + s (ε_c − ε_u), classifier-free guidance from ONE batched denoiser call on [uncond; cond]
-   (the negative prompt is the unconditional prompt; with s = 1 only the conditional half is evaluated);
+   (the negative prompt is the unconditional prompt; with s = 1 only the conditional half is evaluated):
+   :func:`guided_noise`, which SDEdit (:mod:`gaussedit.refine.sdedit`) shares;
 4. grad = w(t) (ε̂ − ε), with w = 1 − ᾱ_t ("sds", DreamFusion), 1 ("uniform") or sqrt((1 − ᾱ_t) / ᾱ_t) ("snr",
    1/sqrt(SNR)). For a denoiser whose clean estimate is x̂_0, ε̂ − ε = sqrt(ᾱ_t / (1 − ᾱ_t)) (x − x̂_0), so "snr"
    makes grad the x_0-space residual x − x̂_0 and "sds" makes it sqrt(ᾱ_t (1 − ᾱ_t)) (x − x̂_0);
@@ -162,6 +163,69 @@ def classifier_free_guidance(eps_uncond: Tensor, eps_cond: Tensor, scale: float)
     return eps_uncond + scale * (eps_cond - eps_uncond)
 
 
+def cached_text_encoding(model: DiffusionModel, cache: dict[str, Tensor], text: str) -> Tensor:
+    """(1, ...) conditioning of one prompt string from ``model.text_encoder``, no grad, memoised in ``cache``
+    (keyed by the string; one cache per model instance)."""
+    cached = cache.get(text)
+    if cached is None:
+        with torch.no_grad():
+            cached = model.text_encoder.encode([text]).detach()
+        cache[text] = cached
+    return cached
+
+
+def model_cameras(model: DiffusionModel, cameras: Cameras) -> Cameras:
+    """The cameras as the denoiser sees them: resized (intrinsics scaled) to ``model.resolution`` (H, W)."""
+    h, w = model.resolution
+    if (cameras.width, cameras.height) != (w, h):
+        cameras = cameras.resized(w, h)
+    return cameras
+
+
+def guided_noise(
+    model: DiffusionModel,
+    noisy: Tensor,
+    timesteps: Tensor,
+    cond: Tensor,
+    uncond: Tensor | None,
+    cameras: Cameras,
+    context: dict[str, Any] | None,
+    scale: float,
+) -> Tensor:
+    """ε̂ with classifier-free guidance from ONE denoiser call on [uncond; cond] (only cond when ``scale`` = 1).
+
+    Shared by SDS and SDEdit (:mod:`gaussedit.refine.sdedit`). The batch, timesteps, conditioning and cameras are
+    doubled (uncond first); ``context`` is passed unchanged (per-sample context tensors keep the batch size B).
+
+    Args:
+        model: the diffusion model whose ``denoiser`` is called.
+        noisy: (B, c, h, w) x_t.
+        timesteps: (B,) int64 training timesteps.
+        cond: (B, ...) conditional text encoding; uncond: (B, ...) unconditional one (the negative prompt), not
+            used (and may be None) when ``scale`` = 1.
+        cameras: the B cameras at the model resolution (:func:`model_cameras`).
+        context: scene facts for the denoiser.
+        scale: the guidance scale s: ε̂ = ε_u + s (ε_c − ε_u).
+
+    Returns:
+        (B, c, h, w) ε̂, in the denoiser's output dtype.
+    """
+    denoiser = model.denoiser
+    if scale == 1.0:
+        return denoiser.predict_noise(noisy, timesteps, cond, cameras=cameras, context=context)
+    if uncond is None:
+        raise ValueError(f"classifier-free guidance with scale {scale} needs the unconditional encoding")
+    eps = denoiser.predict_noise(
+        torch.cat([noisy, noisy]),
+        torch.cat([timesteps, timesteps]),
+        torch.cat([uncond, cond]),
+        cameras=Cameras.cat([cameras, cameras]),
+        context=context,
+    )
+    eps_uncond, eps_cond = eps.chunk(2)
+    return classifier_free_guidance(eps_uncond, eps_cond, scale)
+
+
 def sds_weights(alpha_bar: Tensor, weighting: str) -> Tensor:
     """w(t) from ᾱ_t, same shape and dtype: "sds" 1 − ᾱ, "uniform" 1, "snr" sqrt((1 − ᾱ) / ᾱ)."""
     if weighting == "sds":
@@ -242,12 +306,7 @@ class ScoreDistillation:
     # ------------------------------------------------------------------ helpers
     def encode_text(self, text: str) -> Tensor:
         """(1, ...) conditioning of one prompt string, cached per string, no grad."""
-        cached = self._text_cache.get(text)
-        if cached is None:
-            with torch.no_grad():
-                cached = self.model.text_encoder.encode([text]).detach()
-            self._text_cache[text] = cached
-        return cached
+        return cached_text_encoding(self.model, self._text_cache, text)
 
     def encode_images(self, images: Tensor) -> Tensor:
         """(B, H, W, 3) renders in [0, 1] -> (B, c, h, w) model input x (latents with a codec), differentiable.
@@ -267,10 +326,7 @@ class ScoreDistillation:
         return latents
 
     def _model_cameras(self, cameras: Cameras) -> Cameras:
-        h, w = self.model.resolution
-        if (cameras.width, cameras.height) != (w, h):
-            cameras = cameras.resized(w, h)
-        return cameras
+        return model_cameras(self.model, cameras)
 
     def predict(
         self,
@@ -280,7 +336,8 @@ class ScoreDistillation:
         cameras: Cameras,
         context: dict[str, Any] | None = None,
     ) -> Tensor:
-        """ε̂ with classifier-free guidance: one denoiser call on [uncond; cond] (cond only when s = 1).
+        """ε̂ with classifier-free guidance: one denoiser call on [uncond; cond] (cond only when s = 1), see
+        :func:`guided_noise`.
 
         Shape:
             noisy: (B, c, h, w); timesteps: (B,) int64 -> (B, c, h, w).
@@ -290,20 +347,11 @@ class ScoreDistillation:
         cond = self.encode_text(prompt.text).to(noisy.device)
         cond = cond.expand(b, *cond.shape[1:])
         scale = float(self.config.cfg_scale)
-        denoiser = self.model.denoiser
-        if scale == 1.0:
-            return denoiser.predict_noise(noisy, timesteps, cond, cameras=cams, context=context)
-        uncond = self.encode_text(prompt.negative).to(noisy.device)
-        uncond = uncond.expand(b, *uncond.shape[1:])
-        eps = denoiser.predict_noise(
-            torch.cat([noisy, noisy]),
-            torch.cat([timesteps, timesteps]),
-            torch.cat([uncond, cond]),
-            cameras=Cameras.cat([cams, cams]),
-            context=context,
-        )
-        eps_uncond, eps_cond = eps.chunk(2)
-        return classifier_free_guidance(eps_uncond, eps_cond, scale)
+        uncond = None
+        if scale != 1.0:
+            uncond = self.encode_text(prompt.negative).to(noisy.device)
+            uncond = uncond.expand(b, *uncond.shape[1:])
+        return guided_noise(self.model, noisy, timesteps, cond, uncond, cams, context, scale)
 
     # ------------------------------------------------------------------ evaluation
     def compute(
@@ -388,14 +436,18 @@ class ScoreDistillation:
         }
 
 
-def _build(config: SDSConfig, context: BuildContext) -> ScoreDistillation:
-    model = context.registry.create("model", config.model, dict(config.model_params), context)
+def build_model(context: BuildContext, name: str, params: dict[str, Any]) -> DiffusionModel:
+    """The diffusion model ``name`` with ``params``, through the registry (shared via the context's model cache)."""
+    model = context.registry.create("model", name, dict(params), context)
     if not isinstance(model, DiffusionModel):
         raise ConfigError(
-            f"model {config.model!r} built a {type(model).__name__}, not a DiffusionModel; pick a gaussedit.models "
-            "entry point"
+            f"model {name!r} built a {type(model).__name__}, not a DiffusionModel; pick a gaussedit.models entry point"
         )
-    return ScoreDistillation(model, config)
+    return model
+
+
+def _build(config: SDSConfig, context: BuildContext) -> ScoreDistillation:
+    return ScoreDistillation(build_model(context, config.model, config.model_params), config)
 
 
 SPEC = ComponentSpec(

@@ -1,0 +1,52 @@
+"""The export stage: the edited object as a mesh (``[export] mesh = true``, or the ``mesh`` refinement route).
+
+The mesh is made before any output file is written, so a degenerate edit (no opaque Gaussians, no surface) fails
+with its one-line error and leaves no partial outputs; then it is written as ``edited_mesh.<format>`` beside
+``edited.ply``.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from gaussedit.edit.engine import EditEngine
+
+logger = logging.getLogger(__name__)
+
+MESH_FILE = "edited_mesh"
+
+
+def prepare_mesh(engine: "EditEngine") -> tuple[Any, str] | None:
+    """(trimesh mesh, format) to write for this edit, or None when no mesh is asked for.
+
+    Raises:
+        MeshError: the edited Gaussians give no surface (one line).
+    """
+    stage = engine.refine_stage
+    if stage is not None and stage.config.route == "mesh":
+        return stage.baked_mesh(), stage.config.format
+    export = engine.config.export
+    if not export.mesh:
+        return None
+    from gaussedit.mesh.extract import extract_mesh
+
+    mesh = extract_mesh(
+        engine.edited(), resolution=export.resolution, min_opacity=export.min_opacity, target_faces=export.faces
+    )
+    return mesh, export.format
+
+
+def write_mesh(prepared: tuple[Any, str] | None, out_dir: Path) -> Path | None:
+    """Write a :func:`prepare_mesh` result into the run folder; returns its path."""
+    if prepared is None:
+        return None
+    from gaussedit.mesh.extract import save_mesh
+
+    mesh, fmt = prepared
+    path = Path(out_dir) / f"{MESH_FILE}.{fmt}"
+    save_mesh(mesh, path)
+    logger.info("mesh of the edited object: %s (%d vertices, %d faces)", path, len(mesh.vertices), len(mesh.faces))
+    return path
