@@ -646,42 +646,9 @@ class EditEngine:
         return torch.cat([o[0][..., :3] for o in outs]).cpu(), torch.cat([o[1] for o in outs]).cpu()
 
     def _evaluate(self) -> dict[str, Any]:
-        ev = self.config.evaluation
-        if not ev.janus_marker:
-            return {}
-        from gaussedit.cameras.orbit import orbit_views
-        from gaussedit.edit.evaluate import count_marker_views
-        from gaussedit.guidance.mock import marker_rgb_for
-        from gaussedit.guidance.mock_vocab import parse_prompt
+        from gaussedit.edit.evaluate import janus_figures
 
-        marker = marker_rgb_for(parse_prompt(self.prompts.local.text).rgb)
-        p = self.config.edit.preview
-        rings = []
-        for k in range(ev.rings):
-            start = 90.0 * k / ev.rings
-            cams = orbit_views(
-                4, center=self.roi.center.to(self.dtype), radius=p.radius_factor * self.roi.radius_scale,
-                elevation_deg=ev.elevation_deg, fov_deg=p.fov_deg, width=ev.resolution, height=ev.resolution,
-                up_axis=self.up_axis, azimuth_start_deg=start,
-            )  # fmt: skip
-            images, alphas = self.render_views(self.edited(), cams)
-            azimuths = [start + 90.0 * j for j in range(4)]
-            rings.append(
-                count_marker_views(
-                    images, alphas, azimuths, marker_rgb=marker, tolerance=ev.marker_tolerance,
-                    min_fraction=ev.marker_min_fraction,
-                )  # fmt: skip
-            )
-        counts = [r.count for r in rings]
-        return {
-            "janus": {
-                "marker_rgb": list(marker),
-                "side_views_per_ring": 4,
-                "views_with_marker": counts,
-                "mean_views_with_marker": sum(counts) / len(counts),
-                "rings": [r.as_dict() for r in rings],
-            }
-        }
+        return janus_figures(self) if self.config.evaluation.janus_marker else {}
 
     def _report(self, evaluation: dict[str, Any]) -> dict[str, Any]:
         cfg = self.config

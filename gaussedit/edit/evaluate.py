@@ -116,3 +116,41 @@ def count_marker_views(
 
     fractions = marker_fraction(images, alphas, marker_rgb, tolerance).tolist()
     return MarkerCount(list(azimuths_deg), fractions, [f >= min_fraction for f in fractions])
+
+
+def janus_figures(engine: Any) -> dict[str, Any]:
+    """The Janus ablation's figure for an edit engine: on each ring of 4 side views around the ROI, how many show
+    the mock denoisers' marker colour (``evaluation.janus_marker``; see EvaluationConfig)."""
+    from gaussedit.cameras.orbit import orbit_views
+    from gaussedit.guidance.mock import marker_rgb_for
+    from gaussedit.guidance.mock_vocab import parse_prompt
+
+    ev = engine.config.evaluation
+    marker = marker_rgb_for(parse_prompt(engine.prompts.local.text).rgb)
+    p = engine.config.edit.preview
+    rings = []
+    for k in range(ev.rings):
+        start = 90.0 * k / ev.rings
+        cams = orbit_views(
+            4, center=engine.roi.center.to(engine.dtype), radius=p.radius_factor * engine.roi.radius_scale,
+            elevation_deg=ev.elevation_deg, fov_deg=p.fov_deg, width=ev.resolution, height=ev.resolution,
+            up_axis=engine.up_axis, azimuth_start_deg=start,
+        )  # fmt: skip
+        images, alphas = engine.render_views(engine.edited(), cams)
+        azimuths = [start + 90.0 * j for j in range(4)]
+        rings.append(
+            count_marker_views(
+                images, alphas, azimuths, marker_rgb=marker, tolerance=ev.marker_tolerance,
+                min_fraction=ev.marker_min_fraction,
+            )  # fmt: skip
+        )
+    counts = [r.count for r in rings]
+    return {
+        "janus": {
+            "marker_rgb": list(marker),
+            "side_views_per_ring": 4,
+            "views_with_marker": counts,
+            "mean_views_with_marker": sum(counts) / len(counts),
+            "rings": [r.as_dict() for r in rings],
+        }
+    }
