@@ -13,6 +13,7 @@ protocol               entry-point group            what it does
 :class:`Sampler`       ``gaussedit.samplers``       noise schedule, timestep sampling, reverse step
 :class:`Refiner`       ``gaussedit.refiners``       img2img refinement of rendered views
 :class:`ViewSampler`   ``gaussedit.view_samplers``  random training cameras around a centre
+:class:`Encoder`       ``gaussedit.encoders``       image/text embeddings for metrics (CLIP, DINOv2)
 =====================  ==========================  ===========================================================
 
 Conventions shared by all of them: images are (B, H, W, 3) float in [0, 1] (channel last, like gsplat's
@@ -348,6 +349,33 @@ class Refiner(Protocol):
         Returns:
             (B, H, W, 3) float refined images in [0, 1], same size, dtype and device as ``images``, no gradient.
         """
+        ...
+
+
+@runtime_checkable
+class Encoder(Protocol):
+    """An image (and optionally text) embedding model for evaluation metrics (CLIP, DINOv2); entry-point group
+    ``gaussedit.encoders``.
+
+    Preprocessing (resize, centre crop, normalisation) is the encoder's own. CLIP-like encoders embed images and
+    texts into one space; image-only encoders (DINO) have ``has_text = False`` and raise on :meth:`embed_texts`.
+
+    Attributes:
+        name: for reports ("clip-onnx:clip-vit-b32").
+        fingerprint: identifies the weights (reports record it).
+        has_text: whether :meth:`embed_texts` is available.
+    """
+
+    name: str
+    fingerprint: str
+    has_text: bool
+
+    def embed_images(self, images: Tensor) -> Tensor:
+        """(B, H, W, 3) float in [0, 1] -> (B, D) float32 embeddings (not normalised), no gradient."""
+        ...
+
+    def embed_texts(self, texts: list[str]) -> Tensor:
+        """B texts -> (B, D) float32 embeddings in the image space (not normalised), no gradient."""
         ...
 
 

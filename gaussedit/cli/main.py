@@ -37,7 +37,16 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from gaussedit.cli import cmd_concept, cmd_convert, cmd_edit, cmd_export_mesh, cmd_info, cmd_plugins, cmd_render
+    from gaussedit.cli import (
+        cmd_concept,
+        cmd_convert,
+        cmd_edit,
+        cmd_eval,
+        cmd_export_mesh,
+        cmd_info,
+        cmd_plugins,
+        cmd_render,
+    )
 
     parser = _Parser(
         prog="gaussedit",
@@ -48,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for module in (cmd_edit, cmd_concept, cmd_info, cmd_convert, cmd_render, cmd_export_mesh, cmd_plugins):
+    for module in (cmd_edit, cmd_concept, cmd_info, cmd_convert, cmd_render, cmd_export_mesh, cmd_eval, cmd_plugins):
         module.register(sub)
     return parser
 

@@ -276,11 +276,24 @@ class EvaluationConfig:
         marker_tolerance: max RGB distance of a pixel to the marker colour.
         marker_min_fraction: a view "shows the marker" when at least this fraction of its object pixels does.
         resolution: pixels per (square) evaluation view.
+        metrics: measure the edit as the paper does (``docs/evaluation.md``): CLIP directional similarity between
+            the input and the edited scene (prompts ``prompt_original`` -> the local prompt without the concept
+            token) and DINO similarity of the edited views to ``reference`` (an image file; "" = the input scene's
+            views), on ``metric_views`` orbit views around the ROI; written to the report under ``metrics``.
+        metric_views: views of the metrics.
+        prompt_original: what the input shows ("a blue cube"), for CLIP directional similarity.
+        reference: reference image for DINO similarity ("" = the input scene's views).
+        encoders: the encoders file or built-in name (``[clip]`` and ``[dino]``; default the mocks).
     """
 
     __pydantic_config__ = _FORBID_EXTRA
 
     janus_marker: bool = False
+    metrics: bool = False
+    metric_views: int = 8
+    prompt_original: str = ""
+    reference: str = ""
+    encoders: str = "mock-encoders"
     rings: int = 1
     elevation_deg: float = 10.0
     marker_tolerance: float = 0.3
@@ -526,6 +539,12 @@ def check_edit_config(config: EditPipelineConfig, label: str = "pipeline") -> No
         _fail(label, "edit.densify", "every and max_gaussians must be at least 1")
     if config.evaluation.rings < 1 or config.evaluation.resolution < 8:
         _fail(label, "evaluation", "rings must be at least 1 and resolution at least 8")
+    if config.evaluation.metrics and not config.evaluation.prompt_original.strip():
+        _fail(
+            label, "evaluation.prompt_original", "is needed by evaluation.metrics: what the input shows, e.g. 'a blue cube'"
+        )
+    if config.evaluation.metric_views < 1:
+        _fail(label, "evaluation.metric_views", f"must be at least 1, got {config.evaluation.metric_views}")
     _check_refine(config, label)
     try:
         validate_init_config(config.init)

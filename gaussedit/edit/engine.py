@@ -646,9 +646,10 @@ class EditEngine:
         return torch.cat([o[0][..., :3] for o in outs]).cpu(), torch.cat([o[1] for o in outs]).cpu()
 
     def _evaluate(self) -> dict[str, Any]:
-        from gaussedit.edit.evaluate import janus_figures
+        from gaussedit.edit.evaluate import edit_metrics, janus_figures
 
-        return janus_figures(self) if self.config.evaluation.janus_marker else {}
+        ev = self.config.evaluation
+        return (janus_figures(self) if ev.janus_marker else {}) | (edit_metrics(self) if ev.metrics else {})
 
     def _report(self, evaluation: dict[str, Any]) -> dict[str, Any]:
         cfg = self.config

@@ -140,7 +140,11 @@ def janus_figures(engine: Any) -> dict[str, Any]:
         azimuths = [start + 90.0 * j for j in range(4)]
         rings.append(
             count_marker_views(
-                images, alphas, azimuths, marker_rgb=marker, tolerance=ev.marker_tolerance,
+                images,
+                alphas,
+                azimuths,
+                marker_rgb=marker,
+                tolerance=ev.marker_tolerance,
                 min_fraction=ev.marker_min_fraction,
             )  # fmt: skip
         )
@@ -154,3 +158,23 @@ def janus_figures(engine: Any) -> dict[str, Any]:
             "rings": [r.as_dict() for r in rings],
         }
     }
+
+
+def edit_metrics(engine: Any) -> dict[str, Any]:
+    """The paper's figures of an edit (``evaluation.metrics``): CLIP directional similarity from the input scene to
+    the edited one, DINO similarity of the edited views to the reference (see :mod:`gaussedit.evaluation`)."""
+    from gaussedit.evaluation import evaluate_scenes
+    from gaussedit.guidance.prompts import to_category_prompt
+
+    ev = engine.config.evaluation
+    prompt_edit = to_category_prompt(
+        engine.prompts.local.text, engine.config.prompt.concept_token, engine.prompts.category
+    )
+    if engine.concept is not None:
+        prompt_edit = to_category_prompt(prompt_edit, engine.concept.token, engine.prompts.category)
+    figures = evaluate_scenes(
+        engine.input_scene, engine.scene(), prompt_original=ev.prompt_original, prompt_edit=prompt_edit,
+        reference=ev.reference or None, views=ev.metric_views, encoders=ev.encoders,
+        center=engine.roi.center.float(), radius=engine.config.edit.preview.radius_factor * engine.roi.radius_scale,
+    )  # fmt: skip
+    return {"metrics": figures}

@@ -29,6 +29,7 @@ KINDS: dict[str, str] = {
     "refiner": "gaussedit.refiners",
     "view_sampler": "gaussedit.view_samplers",
     "concept": "gaussedit.concepts",
+    "encoder": "gaussedit.encoders",
 }
 """Component kind -> entry-point group. Hook implementations use the separate group ``gaussedit.hooks``.
 

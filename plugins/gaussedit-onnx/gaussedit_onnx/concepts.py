@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import hashlib
 import logging
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -57,6 +56,8 @@ from gaussedit.errors import ConfigError
 from gaussedit.models.prediction import epsilon_from_prediction
 from gaussedit.models.tokenizer import ClipTokenizer
 from gaussedit.protocols import DiffusionModel
+
+from gaussedit_onnx.fingerprint import files_fingerprint
 
 if TYPE_CHECKING:
     import onnx
@@ -100,7 +101,6 @@ BAKING_OPTIMIZERS = ("ConstantFolding", "FuseFp16InitializerToFp32NodeTransforme
 """onnxruntime graph optimizers that compute new constants from initializers; off where initializers are replaced
 (unknown names are ignored by onnxruntime versions that lack them)."""
 
-FINGERPRINT_CHUNK = 1 << 20
 """Bytes read from each end of a model file by :func:`export_fingerprint`."""
 
 _MAX_WALK = 64
@@ -440,55 +440,14 @@ def find_cross_attention_projections(unet: onnx.ModelProto) -> dict[str, Project
 
 
 # ---------------------------------------------------------------------------------------------- fingerprint
-def _external_files(model_path: Path) -> list[Path]:
-    import onnx
-
-    model = onnx.load(str(model_path), load_external_data=False)
-    locations = {
-        e.value
-        for t in model.graph.initializer
-        if t.data_location == onnx.TensorProto.EXTERNAL
-        for e in t.external_data
-        if e.key == "location"
-    }
-    return [model_path.parent / loc for loc in sorted(locations)]
-
-
 def export_fingerprint(export: ExportFolder) -> str:
-    """A fast fingerprint of an export's weights: sha256 (hex, 16 characters).
-
-    Each ``model.onnx`` and each external-data file it names contributes its path relative to the export folder,
-    its size and its first and last MiB; the tokenizer files and ``scheduler/scheduler_config.json`` contribute
-    their whole bytes. Not a full hash (a change in the middle of a large weight file that keeps its size goes
-    unnoticed), but it tells exports apart quickly and is the same for a copy of the folder. Each graph's
-    structure is parsed (without external data) to find the files it names.
-    """
-    digest = hashlib.sha256()
-    root = export.root
-
-    def add(path: Path, whole: bool) -> None:
-        size = path.stat().st_size
-        digest.update(f"{path.relative_to(root).as_posix()}\0{size}\0".encode())
-        with open(path, "rb") as f:
-            if whole or size <= 2 * FINGERPRINT_CHUNK:
-                digest.update(f.read())
-                return
-            digest.update(f.read(FINGERPRINT_CHUNK))
-            f.seek(size - FINGERPRINT_CHUNK)
-            digest.update(f.read(FINGERPRINT_CHUNK))
-
-    for name in sorted(export.models):
-        model_path = export.models[name]
-        add(model_path, whole=False)
-        for external in _external_files(model_path):
-            if external.is_file():
-                add(external, whole=False)
-    for path in sorted(p for p in Path(export.tokenizer).rglob("*") if p.is_file()):
-        add(path, whole=True)
-    scheduler = root / "scheduler" / "scheduler_config.json"
+    """A fast fingerprint of an export (:func:`gaussedit_onnx.fingerprint.files_fingerprint`): its graphs and
+    external weights by path, size and first/last MiB; its tokenizer files and scheduler config in full."""
+    whole = [p for p in Path(export.tokenizer).rglob("*") if p.is_file()]
+    scheduler = export.root / "scheduler" / "scheduler_config.json"
     if scheduler.is_file():
-        add(scheduler, whole=True)
-    return digest.hexdigest()[:16]
+        whole.append(scheduler)
+    return files_fingerprint(export.root, export.models.values(), whole)
 
 
 # ---------------------------------------------------------------------------------------------- support

@@ -1,0 +1,794 @@
+"""``clip-onnx`` and ``dino-onnx``: :class:`~gaussedit.protocols.Encoder` components on onnxruntime, for metrics.
+
+Used from an evaluation's encoders file (:mod:`gaussedit.evaluation`) as::
+
+    [clip]
+    name = "clip-onnx"
+    path = "/models/clip-vit-base-patch32-onnx"
+    [dino]
+    name = "dino-onnx"
+    path = "/models/dinov2-small-onnx"
+
+**clip-onnx** reads either CLIP export layout (:data:`CLIP_LAYOUTS`), at the folder's top or under ``onnx/``:
+
+* *joint* (optimum, ``CLIPModel``): ``model.onnx`` with ``input_ids`` (B, L) [+ ``attention_mask`` (B, L)] and
+  ``pixel_values`` (B, 3, H, W) -> ``text_embeds`` (B, E) and ``image_embeds`` (B, E) (projected; ``CLIPModel``
+  returns them L2-normalised). The graph needs both inputs, so the tower not asked for gets a dummy: the empty
+  text (start and end token) or a zero image, one row (or the input's static batch);
+* *split* (transformers.js / Xenova): ``text_model.onnx`` (``input_ids`` [+ ``attention_mask``] ->
+  ``text_embeds``) and ``vision_model.onnx`` (``pixel_values`` -> ``image_embeds``). Preferred when a folder has
+  both layouts (transformers.js ships all three graphs), as it runs one tower per call.
+
+Texts are tokenized with the export's CLIP tokenizer (``vocab.json`` + ``merges.txt`` or ``tokenizer.json``, at
+the top or under ``tokenizer/``; :func:`~gaussedit.models.tokenizer.load_clip_tokenizer`), truncated (keeping the
+end token) and padded to the tokenizer's length (77) or the graph's static sequence axis. ``attention_mask``, when
+the graph takes it, is 1 over each text's true tokens and 0 over the padding, from the tokenizer's own lengths:
+CLIP's pad token is often its end token, so ``ids != pad_id`` would be wrong.
+
+**dino-onnx** reads a DINOv2 export (:data:`DINO_LAYOUTS`): ``model.onnx`` with ``pixel_values`` -> the
+``pooler_output`` (B, D) (the class token after the final layer norm) when present, else
+``last_hidden_state[:, 0]``. It embeds images only (``has_text = False``).
+
+Images are preprocessed in torch like transformers' ``CLIPImageProcessor`` / ``BitImageProcessor``
+(:class:`Preprocessing`): the (B, H, W, 3) [0, 1] images are resized (shortest side, or an exact size) with
+``F.interpolate`` (bicubic or bilinear with antialias, ``align_corners=False``; values clamped to [0, 1] as PIL's
+8-bit resize clips them), centre-cropped (zero-padded where smaller than the crop) and normalised. The settings
+come from ``preprocessor_config.json`` when present (``size``, ``crop_size``, ``do_resize``, ``do_center_crop``,
+``resample``, ``do_normalize``, ``image_mean``, ``image_std``), else CLIP's (:data:`CLIP_PREPROCESSING`) or
+DINOv2's (:data:`DINO_PREPROCESSING`); ``image_size`` overrides the crop (the resize scales with it), and a graph
+with static spatial axes fixes the crop when neither says otherwise.
+
+Everything about the graphs is read from them: names and ranks are checked when the encoder loads (one-line
+ConfigErrors naming what is missing and the accepted layouts), feeds are cast to the graph's dtypes (fp16 and fp32
+exports; int32 or int64 ids), outputs come back float32, and a static batch axis runs in chunks of that size (the
+last one padded by repeating its last row), a dynamic one in chunks of ``max_batch``. Embeddings are float32 on
+the build context's device, without gradient. The same inputs give the same bytes (onnxruntime's CPU kernels are
+deterministic for a fixed thread count).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from gaussedit.errors import ConfigError
+from gaussedit.models.files import read_json_object
+from gaussedit.models.tokenizer import ClipTokenizer, load_clip_tokenizer
+from gaussedit.registry.spec import BuildContext, ComponentSpec
+from gaussedit_onnx.fingerprint import files_fingerprint
+from gaussedit_onnx.layout import check_external_data
+from gaussedit_onnx.session import OnnxSession, TensorSpec
+
+logger = logging.getLogger(__name__)
+
+__all__ = [
+    "CLIP_LAYOUTS",
+    "CLIP_PREPROCESSING",
+    "CLIP_SPEC",
+    "DINO_LAYOUTS",
+    "DINO_PREPROCESSING",
+    "DINO_SPEC",
+    "OnnxClipEncoder",
+    "OnnxDinoEncoder",
+    "OnnxEncoderConfig",
+    "Preprocessing",
+    "files_fingerprint",
+    "load_clip_encoder",
+    "load_dino_encoder",
+    "read_preprocessing",
+]
+
+CLIP_LAYOUTS = (
+    "accepted layouts: a joint export (optimum: model.onnx with input_ids [+ attention_mask] and pixel_values -> "
+    "text_embeds, image_embeds) or split towers (transformers.js: text_model.onnx with input_ids [+ attention_mask] "
+    "-> text_embeds, and vision_model.onnx with pixel_values -> image_embeds), at the top of the folder or under "
+    "onnx/, with vocab.json + merges.txt (or tokenizer.json) at the top or under tokenizer/ and an optional "
+    "preprocessor_config.json"
+)
+
+DINO_LAYOUTS = (
+    "accepted layout: a DINOv2 export (optimum or transformers.js): model.onnx, at the top of the folder or under "
+    "onnx/, with pixel_values (B, 3, H, W) -> pooler_output (B, D) or last_hidden_state (B, N, D), and an optional "
+    "preprocessor_config.json"
+)
+
+GRAPH_FOLDERS = ("", "onnx")
+"""Where the graphs may be, relative to ``path`` (the top first)."""
+
+RESAMPLE_MODES = {0: "nearest", 2: "bilinear", 3: "bicubic"}
+"""PIL resample codes of ``preprocessor_config.json`` -> ``F.interpolate`` modes (antialiased but for nearest)."""
+
+
+# ---------------------------------------------------------------------------------------------- config
+@dataclass
+class OnnxEncoderConfig:
+    """Parameters of ``clip-onnx`` and ``dino-onnx``.
+
+    Attributes:
+        path: the export folder (layouts: :data:`CLIP_LAYOUTS`, :data:`DINO_LAYOUTS`).
+        providers: onnxruntime execution providers, in priority order (CUDA needs ``onnxruntime-gpu``).
+        intra_op_threads, inter_op_threads: onnxruntime thread pools (0: onnxruntime's default, all cores).
+        image_size: the network's (square) input size, overriding the preprocessor config's crop; the resize's
+            shortest edge keeps its ratio to the crop (DINOv2's 256 / 224). Default: the preprocessor config,
+            else the graph's static size, else 224.
+        max_batch: rows per onnxruntime call for a graph with a dynamic batch axis (a static one sets its own).
+        variant: the graph file suffix of a transformers.js export (``"fp16"`` reads ``model_fp16.onnx`` /
+            ``text_model_fp16.onnx`` ...; ``"quantized"``, ``"int8"`` ...); "" for the plain files.
+    """
+
+    path: str
+    providers: list[str] = field(default_factory=lambda: ["CPUExecutionProvider"])
+    intra_op_threads: int = 0
+    inter_op_threads: int = 0
+    image_size: int | None = None
+    max_batch: int = 32
+    variant: str = ""
+
+    def __post_init__(self) -> None:
+        if self.intra_op_threads < 0 or self.inter_op_threads < 0:
+            raise ConfigError("intra_op_threads and inter_op_threads must be >= 0 (0: onnxruntime's default)")
+        if self.image_size is not None and self.image_size < 1:
+            raise ConfigError(f"image_size is {self.image_size}; it must be a positive number of pixels")
+        if self.max_batch < 1:
+            raise ConfigError(f"max_batch is {self.max_batch}; it must be at least 1")
+        if any(c in self.variant for c in "/\\."):
+            raise ConfigError(f"variant is {self.variant!r}; give the file suffix only, e.g. 'fp16' or 'quantized'")
+
+
+# ---------------------------------------------------------------------------------------------- preprocessing
+@dataclass(frozen=True)
+class Preprocessing:
+    """Image preprocessing as transformers' image processors do it, in torch.
+
+    Attributes:
+        mean, std: per-channel normalisation (RGB), applied to [0, 1] values.
+        resize: None (no resize), an int (the shortest side becomes it, the other side ``int(size · long /
+            short)``, as transformers' ``shortest_edge``), or (H, W) (an exact size).
+        crop: (H, W) of the centre crop, or None.
+        resample: "bicubic", "bilinear" (both antialiased) or "nearest".
+        normalize: apply mean/std.
+    """
+
+    mean: tuple[float, float, float]
+    std: tuple[float, float, float]
+    resize: int | tuple[int, int] | None
+    crop: tuple[int, int] | None
+    resample: str = "bicubic"
+    normalize: bool = True
+
+    @property
+    def output_size(self) -> tuple[int, int] | None:
+        """(H, W) of every preprocessed image, or None when it follows the input's aspect ratio."""
+        if self.crop is not None:
+            return self.crop
+        return self.resize if isinstance(self.resize, tuple) else None
+
+    def with_crop(self, size: tuple[int, int]) -> Preprocessing:
+        """The same preprocessing for a network input of ``size``: the crop becomes it, and the resize keeps its
+        ratio to the old crop (or becomes ``size`` when there was no crop)."""
+        h, w = int(size[0]), int(size[1])
+        if self.crop is None:
+            resize: int | tuple[int, int] | None = min(h, w) if isinstance(self.resize, int) else (h, w)
+            return replace(self, resize=resize, crop=None if isinstance(resize, tuple) else (h, w))
+        ratio = min(h, w) / min(self.crop)
+        if isinstance(self.resize, int):
+            resize = max(1, round(self.resize * ratio))
+        elif isinstance(self.resize, tuple):
+            resize = (
+                max(1, round(self.resize[0] * h / self.crop[0])),
+                max(1, round(self.resize[1] * w / self.crop[1])),
+            )
+        else:
+            resize = None
+        return replace(self, resize=resize, crop=(h, w))
+
+    def describe(self) -> str:
+        """One canonical line (fingerprints and logs)."""
+        return (
+            f"resize={self.resize} crop={self.crop} resample={self.resample} normalize={self.normalize} "
+            f"mean={list(self.mean)} std={list(self.std)}"
+        )
+
+    def __call__(self, images: Tensor) -> Tensor:
+        """(B, H, W, 3) float in [0, 1] -> (B, 3, h, w) float32 network input (on the images' device)."""
+        if not isinstance(images, Tensor) or images.ndim != 4 or images.shape[-1] != 3:
+            shape = list(images.shape) if isinstance(images, Tensor) else type(images).__name__
+            raise ValueError(f"images must be a (B, H, W, 3) tensor in [0, 1]; got {shape}")
+        x = images.detach().to(torch.float32).permute(0, 3, 1, 2)
+        x = self._resized(x)
+        if self.crop is not None:
+            x = centre_crop(x, self.crop)
+        if self.normalize:
+            mean = torch.tensor(self.mean, dtype=x.dtype, device=x.device).view(1, 3, 1, 1)
+            std = torch.tensor(self.std, dtype=x.dtype, device=x.device).view(1, 3, 1, 1)
+            x = (x - mean) / std
+        return x.contiguous()
+
+    def _resized(self, x: Tensor) -> Tensor:
+        if self.resize is None:
+            return x
+        h, w = x.shape[-2:]
+        if isinstance(self.resize, tuple):
+            size = self.resize
+        elif w <= h:
+            size = (int(self.resize * h / w), self.resize)
+        else:
+            size = (self.resize, int(self.resize * w / h))
+        if tuple(size) == (h, w):
+            return x
+        if self.resample == "nearest":
+            return F.interpolate(x, size=size, mode="nearest")
+        x = F.interpolate(x, size=size, mode=self.resample, align_corners=False, antialias=True)
+        return x.clamp(0.0, 1.0)
+
+
+def centre_crop(x: Tensor, size: tuple[int, int]) -> Tensor:
+    """(B, C, H, W) -> (B, C, h, w) centre crop, zero-padded where the image is smaller (transformers' rule:
+    offset ``(H - h) // 2``)."""
+    ch, cw = size
+    h, w = x.shape[-2:]
+    if h < ch or w < cw:
+        nh, nw = max(h, ch), max(w, cw)
+        top, left = math.ceil((nh - h) / 2), math.ceil((nw - w) / 2)
+        padded = x.new_zeros(*x.shape[:-2], nh, nw)
+        padded[..., top : top + h, left : left + w] = x
+        x, h, w = padded, nh, nw
+    top, left = (h - ch) // 2, (w - cw) // 2
+    return x[..., top : top + ch, left : left + cw]
+
+
+CLIP_PREPROCESSING = Preprocessing(
+    mean=(0.48145466, 0.4578275, 0.40821073),
+    std=(0.26862954, 0.26130258, 0.27577711),
+    resize=224,
+    crop=(224, 224),
+    resample="bicubic",
+)
+"""CLIP's preprocessing (``CLIPImageProcessor``'s defaults): shortest side 224, bicubic, centre crop 224."""
+
+DINO_PREPROCESSING = Preprocessing(
+    mean=(0.485, 0.456, 0.406),
+    std=(0.229, 0.224, 0.225),
+    resize=256,
+    crop=(224, 224),
+    resample="bicubic",
+)
+"""DINOv2's preprocessing (its ``preprocessor_config.json``): ImageNet mean/std, shortest side 256, crop 224."""
+
+
+def _size(value: Any, key: str, where: str, *, allow_edge: bool) -> int | tuple[int, int]:
+    def positive(v: Any) -> int:
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ConfigError(f"{where}: {key} holds {v!r}; expected a positive integer")
+        return v
+
+    if isinstance(value, dict):
+        if "height" in value and "width" in value:
+            return (positive(value["height"]), positive(value["width"]))
+        if allow_edge and "shortest_edge" in value and "longest_edge" not in value:
+            return positive(value["shortest_edge"])
+        raise ConfigError(
+            f"{where}: {key} is {value!r}; supported: an int, {{'shortest_edge': n}} or {{'height': h, 'width': w}}"
+        )
+    size = positive(value)
+    return size if allow_edge else (size, size)
+
+
+def _triple(value: Any, key: str, where: str) -> tuple[float, float, float]:
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return (float(value),) * 3
+    if (
+        isinstance(value, list)
+        and len(value) == 3
+        and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+    ):
+        return (float(value[0]), float(value[1]), float(value[2]))
+    raise ConfigError(f"{where}: {key} is {value!r}; expected three numbers (R, G, B)")
+
+
+def read_preprocessing(path: Path, defaults: Preprocessing) -> Preprocessing:
+    """The preprocessing of ``preprocessor_config.json`` at ``path``: its keys over ``defaults`` (transformers
+    merges a file with its processor class's defaults the same way); ``defaults`` when the file is absent.
+
+    Raises:
+        ConfigError: unreadable JSON, or a value of the wrong form (one line naming the key).
+    """
+    data = read_json_object(path, missing_ok=True, fix="re-export the preprocessor config")
+    if not data:
+        return defaults
+    where = str(path)
+    resize = defaults.resize
+    if "size" in data:
+        resize = _size(data["size"], "size", where, allow_edge=True)
+    if data.get("do_resize", True) is False:
+        resize = None
+    crop = defaults.crop
+    if "crop_size" in data:
+        crop = _size(data["crop_size"], "crop_size", where, allow_edge=False)  # type: ignore[assignment]
+    if data.get("do_center_crop", True) is False:
+        crop = None
+    resample = defaults.resample
+    if "resample" in data:
+        code = data["resample"]
+        if code not in RESAMPLE_MODES:
+            names = ", ".join(f"{k} ({v})" for k, v in RESAMPLE_MODES.items())
+            raise ConfigError(f"{where}: resample is {code!r}; supported PIL codes: {names}")
+        resample = RESAMPLE_MODES[code]
+    mean = _triple(data["image_mean"], "image_mean", where) if "image_mean" in data else defaults.mean
+    std = _triple(data["image_std"], "image_std", where) if "image_std" in data else defaults.std
+    if min(std) <= 0:
+        raise ConfigError(f"{where}: image_std is {list(std)}; every entry must be positive")
+    normalize = data.get("do_normalize", True) is not False
+    return Preprocessing(mean, std, resize, crop, resample, normalize)  # type: ignore[arg-type]
+
+
+# ---------------------------------------------------------------------------------------------- fingerprint
+# ---------------------------------------------------------------------------------------------- files
+def _root(config: OnnxEncoderConfig, what: str, layouts: str) -> Path:
+    if not str(config.path).strip():
+        raise ConfigError(f"{what}: path is not set; point it at an ONNX export folder ({layouts})")
+    root = Path(config.path).expanduser()
+    if not root.is_dir():
+        raise ConfigError(f"{what}: {root} is not a folder; point path at an ONNX export folder ({layouts})")
+    return root
+
+
+def _graph(root: Path, stem: str, variant: str) -> Path | None:
+    name = f"{stem}_{variant}.onnx" if variant else f"{stem}.onnx"
+    for sub in GRAPH_FOLDERS:
+        file = root / sub / name if sub else root / name
+        if file.is_file():
+            return file
+    return None
+
+
+def _tokenizer_folder(root: Path, what: str) -> tuple[Path, list[Path]]:
+    """The folder with the tokenizer files and those files (for the fingerprint)."""
+    for folder in (root, root / "tokenizer"):
+        has_bpe = (folder / "vocab.json").is_file() and (folder / "merges.txt").is_file()
+        if has_bpe or (folder / "tokenizer.json").is_file():
+            names = (
+                "vocab.json",
+                "merges.txt",
+                "tokenizer.json",
+                "tokenizer_config.json",
+                "special_tokens_map.json",
+                "added_tokens.json",
+            )
+            return folder, [folder / n for n in names if (folder / n).is_file()]
+    raise ConfigError(
+        f"{what}: {root} has no tokenizer (vocab.json + merges.txt or tokenizer.json, at the top or under "
+        f"tokenizer/); {CLIP_LAYOUTS}"
+    )
+
+
+def _preprocessor_file(root: Path, graph: Path) -> Path:
+    for folder in (root, graph.parent):
+        if (folder / "preprocessor_config.json").is_file():
+            return folder / "preprocessor_config.json"
+    return root / "preprocessor_config.json"
+
+
+def _session(file: Path, root: Path, config: OnnxEncoderConfig) -> OnnxSession:
+    check_external_data(file)
+    return OnnxSession(
+        file,
+        label=file.relative_to(root).as_posix(),
+        providers=config.providers,
+        intra_op_threads=config.intra_op_threads,
+        inter_op_threads=config.inter_op_threads,
+    )
+
+
+def _require_output(session: OnnxSession, name: str, rank: int, meaning: str, layouts: str) -> TensorSpec:
+    """The output ``name`` with rank ``rank`` (unknown shapes pass here and are checked when run)."""
+    spec = session.outputs.get(name)
+    if spec is None:
+        have = ", ".join(session.outputs) or "none"
+        raise ConfigError(f"{session.label} has no output {name!r} ({meaning}); its outputs are: {have}; {layouts}")
+    if spec.rank not in (0, rank):
+        raise ConfigError(
+            f"{session.label} output {name!r} has rank {spec.rank} {list(spec.shape)}; expected rank {rank} "
+            f"({meaning}); {layouts}"
+        )
+    return spec
+
+
+def _require_input(session: OnnxSession, name: str, rank: int, meaning: str, layouts: str, **kw: Any) -> TensorSpec:
+    try:
+        return session.require(name, rank, meaning, **kw)
+    except ConfigError as exc:
+        raise ConfigError(f"{exc}; {layouts}") from None
+
+
+def _run(session: OnnxSession, feeds: Mapping[str, Any], output: str) -> Tensor:
+    """One onnxruntime call, its errors as one-line ConfigErrors (a graph that cannot take these shapes)."""
+    try:
+        return session.run(feeds, [output])[output]
+    except Exception as exc:
+        if not type(exc).__module__.startswith("onnxruntime"):
+            raise
+        shapes = ", ".join(f"{k} {list(np.shape(v))}" for k, v in feeds.items())
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ConfigError(
+            f"{session.label} failed on {shapes} ({first[:300]}); check image_size against the export"
+        ) from None
+
+
+def _chunks(rows: int, static: int | None, max_batch: int, run: Callable[[slice, int], Tensor]) -> Tensor:
+    """Concatenate ``run(rows_slice, pad)`` over chunks: the static batch (``pad`` rows to append, repeating
+    the last one; dropped here) or at most ``max_batch`` rows (``pad`` 0)."""
+    size = static or max_batch
+    outs = []
+    for start in range(0, rows, size):
+        stop = min(start + size, rows)
+        pad = static - (stop - start) if static else 0
+        outs.append(run(slice(start, stop), pad)[: stop - start])
+    return torch.cat(outs)
+
+
+def _padded(x: Tensor, pad: int) -> Tensor:
+    return torch.cat([x, x[-1:].expand(pad, *x.shape[1:])]) if pad else x
+
+
+def _embeddings(out: Tensor, rows: int, session: OnnxSession, name: str) -> Tensor:
+    if out.ndim != 2 or out.shape[0] != rows:
+        raise ConfigError(
+            f"{session.label} output {name!r} came back {list(out.shape)}; expected ({rows}, D) embeddings"
+        )
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- towers
+class _ImageInput:
+    """``pixel_values`` of one session: checks, the preprocessing that fits it, and feeds."""
+
+    def __init__(
+        self,
+        session: OnnxSession,
+        preprocessing: Preprocessing,
+        config: OnnxEncoderConfig,
+        has_file: bool,
+        layouts: str,
+    ) -> None:
+        spec = _require_input(session, "pixel_values", 4, "images (B, 3, H, W)", layouts, float_only=True)
+        if spec.shape[1] not in (None, 3):
+            raise ConfigError(f"{session.label} input 'pixel_values' has {spec.shape[1]} channels; expected 3 (RGB)")
+        static = (spec.shape[2], spec.shape[3]) if spec.shape[2] and spec.shape[3] else None
+        if config.image_size is not None:
+            preprocessing = preprocessing.with_crop((config.image_size, config.image_size))
+        elif static is not None and not has_file and preprocessing.output_size != static:
+            preprocessing = preprocessing.with_crop(static)
+        size = preprocessing.output_size
+        if static is not None and size != static:
+            why = "image_size" if config.image_size is not None else "preprocessor_config.json"
+            raise ConfigError(
+                f"{session.label} takes {static[0]}x{static[1]} images but the preprocessing ({why}) gives "
+                f"{'images of varying size' if size is None else f'{size[0]}x{size[1]}'}; set image_size to "
+                f"{static[0]} or fix the preprocessor config"
+            )
+        self.spec, self.preprocessing, self.batch = spec, preprocessing, spec.static_batch
+
+    def dummy(self) -> np.ndarray:
+        """A zero image batch (the static batch, else one row) for a joint graph asked for texts."""
+        h, w = self.preprocessing.output_size or (self.preprocessing.resize or 224,) * 2  # type: ignore[misc]
+        return np.zeros((self.batch or 1, 3, h, w), dtype=np.float32)
+
+
+class _TextInput:
+    """``input_ids`` [+ ``attention_mask``] of one session with the tokenizer fitted to its sequence axis."""
+
+    def __init__(self, session: OnnxSession, tokenizer: ClipTokenizer, layouts: str) -> None:
+        spec = _require_input(session, "input_ids", 2, "token ids (B, L)", layouts, float_only=False)
+        self.mask = None
+        if "attention_mask" in session.inputs:
+            self.mask = _require_input(session, "attention_mask", 2, "attention mask (B, L)", layouts)
+            if None not in (self.mask.shape[1], spec.shape[1]) and self.mask.shape[1] != spec.shape[1]:
+                raise ConfigError(
+                    f"{session.label}: attention_mask has length {self.mask.shape[1]} but input_ids {spec.shape[1]}"
+                )
+        length = spec.shape[1] or (self.mask.shape[1] if self.mask is not None else None)
+        if length is not None and length != tokenizer.max_length:
+            tokenizer = tokenizer.with_max_length(length)
+        self.spec, self.tokenizer, self.batch = spec, tokenizer, spec.static_batch
+        self._warned = False
+
+    def encode(self, texts: list[str]) -> tuple[Tensor, Tensor]:
+        """(B, L) int64 ids and (B, L) int64 mask (1 over each text's tokens, 0 over its padding)."""
+        encodings = self.tokenizer.tokenizer.encode_batch(list(texts))
+        length = self.tokenizer.max_length
+        ids = torch.tensor([e.ids for e in encodings], dtype=torch.int64).reshape(len(texts), length)
+        mask = torch.tensor([e.attention_mask for e in encodings], dtype=torch.int64).reshape(len(texts), length)
+        if not self._warned and any(e.overflowing for e in encodings):
+            logger.warning("some texts are longer than %d tokens and were truncated (the end token is kept)", length)
+            self._warned = True
+        return ids, mask
+
+    def feeds(self, ids: Tensor, mask: Tensor) -> dict[str, Tensor]:
+        feeds = {"input_ids": ids}
+        if self.mask is not None:
+            feeds["attention_mask"] = mask
+        return feeds
+
+    def dummy(self) -> dict[str, Tensor]:
+        """The empty text (start and end token), the static batch or one row, for a joint graph asked for
+        images."""
+        ids, mask = self.encode([""] * (self.batch or 1))
+        return self.feeds(ids, mask)
+
+
+def _check_images(images: Tensor, what: str) -> None:
+    if not isinstance(images, Tensor) or images.ndim != 4 or images.shape[-1] != 3:
+        shape = list(images.shape) if isinstance(images, Tensor) else type(images).__name__
+        raise ValueError(f"{what}.embed_images takes (B, H, W, 3) images in [0, 1]; got {shape}")
+
+
+def _check_texts(texts: Sequence[str], what: str) -> list[str]:
+    if isinstance(texts, str) or not all(isinstance(t, str) for t in texts):
+        raise ValueError(f"{what}.embed_texts takes a list of strings")
+    return list(texts)
+
+
+# ---------------------------------------------------------------------------------------------- encoders
+class OnnxClipEncoder:
+    """CLIP on onnxruntime (see the module docstring): an :class:`~gaussedit.protocols.Encoder`.
+
+    Attributes:
+        name: ``"clip-onnx:<folder name>"``.
+        fingerprint: :func:`files_fingerprint` of the graphs, tokenizer files and preprocessor config, with the
+            effective preprocessing mixed in.
+        has_text: True.
+        layout: "joint" or "split".
+        preprocessing: the :class:`Preprocessing` applied to images.
+        tokenizer: the CLIP tokenizer (padded/truncated to the graph's sequence length).
+        device: where embeddings are returned.
+    """
+
+    has_text = True
+
+    def __init__(self, config: OnnxEncoderConfig, device: torch.device | str = "cpu") -> None:
+        what = "clip-onnx"
+        root = _root(config, what, CLIP_LAYOUTS)
+        text_file, vision_file = (
+            _graph(root, "text_model", config.variant),
+            _graph(root, "vision_model", config.variant),
+        )
+        joint_file = _graph(root, "model", config.variant)
+        if text_file is not None and vision_file is not None:
+            self.layout, files = "split", [text_file, vision_file]
+        elif joint_file is not None:
+            self.layout, files = "joint", [joint_file]
+        else:
+            suffix = f"_{config.variant}" if config.variant else ""
+            found = text_file or vision_file
+            detail = f" (found only {found.relative_to(root).as_posix()})" if found is not None else ""
+            raise ConfigError(
+                f"{what}: {root} has neither model{suffix}.onnx nor text_model{suffix}.onnx + "
+                f"vision_model{suffix}.onnx{detail}; {CLIP_LAYOUTS}"
+            )
+        sessions = [_session(f, root, config) for f in files]
+        self.text_session, self.vision_session = sessions[0], sessions[-1]
+        if self.layout == "joint" and "input_ids" not in self.text_session.inputs:
+            have = ", ".join(self.text_session.inputs) or "none"
+            raise ConfigError(
+                f"{self.text_session.label} has no input 'input_ids' (its inputs are: {have}): an image-only export "
+                f"(DINOv2: use dino-onnx)?; {CLIP_LAYOUTS}"
+            )
+        tokenizer_folder, tokenizer_files = _tokenizer_folder(root, what)
+        preprocessor = _preprocessor_file(root, files[0])
+        preprocessing = read_preprocessing(preprocessor, CLIP_PREPROCESSING)
+        tokenizer = load_clip_tokenizer(tokenizer_folder)
+        self.text = _TextInput(self.text_session, tokenizer, CLIP_LAYOUTS)
+        self.image = _ImageInput(self.vision_session, preprocessing, config, preprocessor.is_file(), CLIP_LAYOUTS)
+        self.text_output = _require_output(
+            self.text_session, "text_embeds", 2, "projected text embeddings (B, E)", CLIP_LAYOUTS
+        )
+        self.image_output = _require_output(
+            self.vision_session, "image_embeds", 2, "projected image embeddings (B, E)", CLIP_LAYOUTS
+        )
+        if self.layout == "split":
+            for session, other in ((self.text_session, "pixel_values"), (self.vision_session, "input_ids")):
+                if other in session.inputs:
+                    raise ConfigError(f"{session.label} takes {other!r}: it is not a single tower; {CLIP_LAYOUTS}")
+        self.preprocessing, self.tokenizer = self.image.preprocessing, self.text.tokenizer
+        self.config, self.device = config, torch.device(device)
+        self.name = f"{what}:{root.resolve().name}"
+        whole = tokenizer_files + ([preprocessor] if preprocessor.is_file() else [])
+        extra = f"{self.layout}\0{self.tokenizer.max_length}\0{self.preprocessing.describe()}"
+        self.fingerprint = files_fingerprint(root, files, whole, extra)
+        logger.info(
+            "%s: %s layout (%s), images %s, texts %d tokens",
+            self.name,
+            self.layout,
+            ", ".join(f"{s.label}: {np.dtype(s.inputs[n].dtype).name}" for s, n in self._graph_inputs()),
+            self.preprocessing.output_size,
+            self.tokenizer.max_length,
+        )
+
+    def _graph_inputs(self) -> list[tuple[OnnxSession, str]]:
+        if self.layout == "joint":
+            return [(self.vision_session, "pixel_values")]
+        return [(self.text_session, "input_ids"), (self.vision_session, "pixel_values")]
+
+    def _dim(self, spec: TensorSpec) -> int | None:
+        return spec.shape[-1] if spec.rank == 2 else None
+
+    @torch.no_grad()
+    def embed_images(self, images: Tensor) -> Tensor:
+        """(B, H, W, 3) float in [0, 1] -> (B, E) float32 image embeddings (on :attr:`device`), no gradient."""
+        _check_images(images, self.name)
+        pixels = self.preprocessing(images).cpu()
+        rows = pixels.shape[0]
+        name = self.image_output.name
+        if rows == 0:
+            return self._empty(self.image_output, lambda: self.embed_images(images.new_zeros(1, 8, 8, 3)))
+        extra = self.text.dummy() if self.layout == "joint" else {}
+
+        def run(part: slice, pad: int) -> Tensor:
+            feeds = {**extra, "pixel_values": _padded(pixels[part], pad)}
+            return _embeddings(
+                _run(self.vision_session, feeds, name), part.stop - part.start + pad, self.vision_session, name
+            )
+
+        return _chunks(rows, self.image.batch, self.config.max_batch, run).to(self.device)
+
+    @torch.no_grad()
+    def embed_texts(self, texts: list[str]) -> Tensor:
+        """B texts -> (B, E) float32 text embeddings in the image space (on :attr:`device`), no gradient."""
+        texts = _check_texts(texts, self.name)
+        if not texts:
+            return self._empty(self.text_output, lambda: self.embed_texts([""]))
+        ids, mask = self.text.encode(texts)
+        extra = {"pixel_values": self.image.dummy()} if self.layout == "joint" else {}
+        name = self.text_output.name
+
+        def run(part: slice, pad: int) -> Tensor:
+            feeds = {**extra, **self.text.feeds(_padded(ids[part], pad), _padded(mask[part], pad))}
+            return _embeddings(
+                _run(self.text_session, feeds, name), part.stop - part.start + pad, self.text_session, name
+            )
+
+        return _chunks(len(texts), self.text.batch, self.config.max_batch, run).to(self.device)
+
+    def _empty(self, spec: TensorSpec, probe: Callable[[], Tensor]) -> Tensor:
+        dim = self._dim(spec)
+        if dim is None:
+            dim = probe().shape[1]
+        return torch.zeros(0, dim, dtype=torch.float32, device=self.device)
+
+
+class OnnxDinoEncoder:
+    """DINOv2 on onnxruntime (see the module docstring): an image-only :class:`~gaussedit.protocols.Encoder`.
+
+    Attributes:
+        name: ``"dino-onnx:<folder name>"``.
+        fingerprint: :func:`files_fingerprint` of the graph and preprocessor config, with the effective
+            preprocessing mixed in.
+        has_text: False (:meth:`embed_texts` raises).
+        output: "pooler_output" or "last_hidden_state" (then its class token, row 0).
+        preprocessing: the :class:`Preprocessing` applied to images.
+        device: where embeddings are returned.
+    """
+
+    has_text = False
+
+    def __init__(self, config: OnnxEncoderConfig, device: torch.device | str = "cpu") -> None:
+        what = "dino-onnx"
+        root = _root(config, what, DINO_LAYOUTS)
+        file = _graph(root, "model", config.variant)
+        if file is None:
+            suffix = f"_{config.variant}" if config.variant else ""
+            raise ConfigError(f"{what}: {root} has no model{suffix}.onnx; {DINO_LAYOUTS}")
+        self.session = _session(file, root, config)
+        if "input_ids" in self.session.inputs:
+            raise ConfigError(
+                f"{self.session.label} takes 'input_ids': it is a text (CLIP) export; use clip-onnx for it"
+            )
+        preprocessor = _preprocessor_file(root, file)
+        preprocessing = read_preprocessing(preprocessor, DINO_PREPROCESSING)
+        self.image = _ImageInput(self.session, preprocessing, config, preprocessor.is_file(), DINO_LAYOUTS)
+        if "pooler_output" in self.session.outputs:
+            self.output = "pooler_output"
+            self.output_spec = _require_output(self.session, "pooler_output", 2, "class token (B, D)", DINO_LAYOUTS)
+        elif "last_hidden_state" in self.session.outputs:
+            self.output = "last_hidden_state"
+            self.output_spec = _require_output(
+                self.session, "last_hidden_state", 3, "tokens (B, N, D), class token first", DINO_LAYOUTS
+            )
+        else:
+            have = ", ".join(self.session.outputs) or "none"
+            raise ConfigError(
+                f"{self.session.label} has neither 'pooler_output' nor 'last_hidden_state' (its outputs are: "
+                f"{have}); {DINO_LAYOUTS}"
+            )
+        self.preprocessing = self.image.preprocessing
+        self.config, self.device = config, torch.device(device)
+        self.name = f"{what}:{root.resolve().name}"
+        whole = [preprocessor] if preprocessor.is_file() else []
+        self.fingerprint = files_fingerprint(root, [file], whole, f"{self.output}\0{self.preprocessing.describe()}")
+        logger.info(
+            "%s: %s (%s) -> %s, images %s",
+            self.name,
+            self.session.label,
+            np.dtype(self.image.spec.dtype).name,
+            self.output,
+            self.preprocessing.output_size,
+        )
+
+    @torch.no_grad()
+    def embed_images(self, images: Tensor) -> Tensor:
+        """(B, H, W, 3) float in [0, 1] -> (B, D) float32 class-token embeddings (on :attr:`device`), no
+        gradient."""
+        _check_images(images, self.name)
+        pixels = self.preprocessing(images).cpu()
+        rows = pixels.shape[0]
+        if rows == 0:
+            dim = self.output_spec.shape[-1] if self.output_spec.rank else None
+            dim = dim or self.embed_images(images.new_zeros(1, 8, 8, 3)).shape[1]
+            return torch.zeros(0, dim, dtype=torch.float32, device=self.device)
+
+        def run(part: slice, pad: int) -> Tensor:
+            out = _run(self.session, {"pixel_values": _padded(pixels[part], pad)}, self.output)
+            n = part.stop - part.start + pad
+            if self.output == "last_hidden_state":
+                if out.ndim != 3 or out.shape[0] != n:
+                    raise ConfigError(
+                        f"{self.session.label} output 'last_hidden_state' came back {list(out.shape)}; "
+                        f"expected ({n}, N, D) tokens"
+                    )
+                out = out[:, 0]
+            return _embeddings(out, n, self.session, self.output)
+
+        return _chunks(rows, self.image.batch, self.config.max_batch, run).to(self.device)
+
+    def embed_texts(self, texts: list[str]) -> Tensor:
+        """Always raises: DINO has no text tower."""
+        raise ConfigError("dino-onnx embeds images only; use clip-onnx for text embeddings")
+
+
+# ---------------------------------------------------------------------------------------------- specs
+def load_clip_encoder(config: OnnxEncoderConfig, *, device: torch.device | str = "cpu") -> OnnxClipEncoder:
+    """Load a CLIP export folder (:data:`CLIP_LAYOUTS`).
+
+    Raises:
+        ConfigError: a missing file, input or output, a wrong rank, an unknown provider, or a preprocessing that
+            does not fit the graph; one line, naming what is wrong and the accepted layouts.
+    """
+    return OnnxClipEncoder(config, device)
+
+
+def load_dino_encoder(config: OnnxEncoderConfig, *, device: torch.device | str = "cpu") -> OnnxDinoEncoder:
+    """Load a DINOv2 export folder (:data:`DINO_LAYOUTS`); raises ConfigError as :func:`load_clip_encoder`."""
+    return OnnxDinoEncoder(config, device)
+
+
+def _build_clip(config: OnnxEncoderConfig, context: BuildContext) -> OnnxClipEncoder:
+    return load_clip_encoder(config, device=context.device)
+
+
+def _build_dino(config: OnnxEncoderConfig, context: BuildContext) -> OnnxDinoEncoder:
+    return load_dino_encoder(config, device=context.device)
+
+
+CLIP_SPEC = ComponentSpec(
+    kind="encoder",
+    description="CLIP image/text embeddings from an ONNX export (optimum joint model.onnx or split towers)",
+    config=OnnxEncoderConfig,
+    build=_build_clip,
+)
+
+DINO_SPEC = ComponentSpec(
+    kind="encoder",
+    description="DINOv2 image embeddings (class token) from an ONNX export's model.onnx",
+    config=OnnxEncoderConfig,
+    build=_build_dino,
+)
