@@ -29,3 +29,26 @@ def test_edit_reports_the_papers_metrics(small_scene) -> None:
 def test_metrics_need_the_original_prompt(small_scene) -> None:
     with pytest.raises(ConfigError, match="prompt_original"):
         load_edit_config("mock", ["evaluation.metrics=true"], roi=small_scene.roi_spec, prompt="a red sphere")
+
+
+def test_eval_command_on_an_edits_output(small_scene, tmp_path, capsys) -> None:
+    import json
+
+    from gaussedit.cli.main import main
+    from gaussedit.io import save_scene
+
+    scene_file = tmp_path / "scene.ply"
+    save_scene(small_scene.gaussians, scene_file)
+    config = load_edit_config(
+        "mock", ["edit.resolution=[32, 32]", "view_sampler.width=32", "view_sampler.height=32", "init.num_points=300",
+                 "edit.preview.views=2", "edit.preview.width=16", "edit.preview.height=16"],
+        roi=small_scene.roi_spec, prompt="a red sphere", iterations=20,
+    )  # fmt: skip
+    run_edit(scene_file, config, out_dir=tmp_path / "run")
+    code = main(["--quiet", "eval", str(scene_file), str(tmp_path / "run" / "edited.ply"), "--prompt-original",
+                 "a blue cube", "--prompt-edit", "a red sphere", "--views", "3", "--roi", small_scene.roi_spec])  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    figures = json.loads((tmp_path / "run" / "eval" / "eval.json").read_text())
+    assert figures["clip_directional"]["mean"] > 0 and 0 <= figures["dino"]["mean"] <= 1
+    assert (tmp_path / "run" / "eval" / "contact_sheet.png").is_file()
+    assert (tmp_path / "run" / "eval" / "turntable.gif").is_file()
