@@ -45,6 +45,7 @@ SCENE_CONTEXT_KEYS: dict[str, str] = {
     "x, y, z axes in world coordinates (identity for an axis-aligned box or a sphere)",
     "up_axis": 'str: the world up axis of the view samplers ("+z", "-z", "+y", "-y", "+x" or "-x"); '
     "elevations are measured from the plane normal to it",
+    "iteration": "int: the 0-based iteration of the edit loop (for guidance terms with weight schedules)",
     "background_color": "(3,) float tensor in [0, 1]: the solid background behind the renders; local steps, and "
     "global steps without edit.scene_context (mocks)",
     "background_images": "(B, H, W, 3) float tensor in [0, 1]: global steps with edit.scene_context: renders of "

@@ -404,7 +404,7 @@ class EditEngine:
             prompt = self.prompts.for_step(plan.mode, plan.guidance)
             cameras = self.cameras_for(plan.mode, generator, plan.guidance)
         with t("loop_context"):
-            context = self.context_for(plan.mode, cameras)
+            context = self.context_for(plan.mode, cameras) | {"iteration": i}
         with t("loop_render"):
             parts = [self._edit_act()] if plan.mode == "local" else [self._untouched_act, self._edit_act()]
             renders, _ = self.rasterize(parts, cameras)
@@ -433,6 +433,7 @@ class EditEngine:
         self.loss_curve["loss"].append(losses["loss"])
         self.loss_curve["mode"].append(plan.mode)
         self.loss_curve["guidance"].append(plan.guidance)
+        self.loss_curve.setdefault("terms", []).append({k: v for k, v in losses.items() if k != "loss"})
         self.step = i + 1
         self._mutating = False
         self._last = (losses, plan.mode, plan.guidance)

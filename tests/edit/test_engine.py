@@ -106,7 +106,7 @@ def test_local_and_global_steps_get_their_prompt_and_context(small_scene, tiny_c
     engine.guidance = spy = ContextSpy(engine.guidance)
     engine.run()
     assert len(spy.seen) == 3
-    roi_keys = {"object_center", "object_half_extents", "object_rotation", "up_axis"}
+    roi_keys = {"object_center", "object_half_extents", "object_rotation", "up_axis", "iteration"}
     assert roi_keys <= set(SCENE_CONTEXT_KEYS)
     for call in spy.seen:
         assert call["range"] == (0.02, 0.98)
