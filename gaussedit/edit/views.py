@@ -9,7 +9,7 @@
 Components may carry a ``frames`` attribute (read with ``getattr(component, "frames", 1)``): a guidance whose
 model takes F consecutive views per sample (``DiffusionModel.frames``) or a sampler that draws groups of F
 cameras (``ring``). :func:`check_view_setup` refuses, before any heavy work, a batch size that is not a multiple
-of every F in play.
+of every F in play, and a regulariser whose guidance is single-view (:func:`check_regularizer_multiview`).
 """
 
 from __future__ import annotations
@@ -57,6 +57,24 @@ def step_views(
     return view_sampler, (int(config.resolution[0]), int(config.resolution[1]))
 
 
+def check_regularizer_multiview(ref: Any, regularizer: Any) -> None:
+    """Refuse a single-view regulariser: category-guided regularisation needs a multi-view (camera-conditioned)
+    guidance, one whose ``multiview`` attribute is True.
+
+    Args:
+        ref: the ``[regularizer]`` section (a :class:`~gaussedit.config.ComponentRef`).
+        regularizer: the built regulariser guidance.
+    """
+    if bool(getattr(regularizer, "multiview", False)):
+        return
+    model = ref.params.get("model")
+    what = f"{ref.name!r} with model {model!r}" if isinstance(model, str) else repr(ref.name)
+    raise ConfigError(
+        f"regularizer: guidance {what} is single-view (multiview = False); category-guided regularization needs a "
+        "multi-view model such as mock-multiview or mvdream-onnx; set regularizer = false to disable it"
+    )
+
+
 def check_view_setup(
     config: EditPipelineConfig,
     *,
@@ -68,9 +86,13 @@ def check_view_setup(
     """Build-time checks of the view batches (the engine calls it right after building the components).
 
     Raises:
-        ConfigError: ``edit.batch_size`` is not a multiple of the ``frames`` of a guidance's model or of a view
-            sampler, or ``[regularizer_views]`` has another up axis than ``[view_sampler]``.
+        ConfigError: the regulariser's guidance is single-view (``multiview`` False: category-guided
+            regularisation is only meaningful with a camera-conditioned model), ``edit.batch_size`` is not a
+            multiple of the ``frames`` of a guidance's model or of a view sampler, or ``[regularizer_views]`` has
+            another up axis than ``[view_sampler]``.
     """
+    if regularizer is not None and config.regularizer is not None:
+        check_regularizer_multiview(config.regularizer, regularizer)
     batch = config.edit.batch_size
     guidances = [("guidance", config.guidance, guidance)]
     if regularizer is not None and config.regularizer is not None:

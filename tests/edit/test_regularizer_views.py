@@ -131,6 +131,7 @@ def test_regularizer_resolution_is_checked(tiny_config):
 
 def test_the_same_model_under_guidance_and_regularizer_is_loaded_once(small_scene, tiny_config):
     cfg = tiny_config()
+    cfg.guidance.params["model"] = "mock-multiview"  # a regulariser must be multi-view (check_view_setup)
     cfg.regularizer = ComponentRef(cfg.guidance.name, copy.deepcopy(cfg.guidance.params))
     engine = EditEngine(small_scene.gaussians, cfg)
     assert engine.guidance is not engine.regularizer
