@@ -1,7 +1,8 @@
 """``gaussedit edit`` (edit a scene with a pipeline) and ``gaussedit demo`` (the built-in demo edit).
 
-Exit codes: 0 done; 2 user error (one line on stderr, nothing written); 130 interrupted by Ctrl-C (a checkpoint
-is written and the line says how to continue with ``--resume``).
+Exit codes: 0 done; 1 a plugin (hook or component) raised (one line naming it; report.json has status "failed",
+the checkpoint resumes; docs/hooks.md); 2 user error (one line on stderr, nothing written); 130 interrupted by
+Ctrl-C (a checkpoint is written and the line says how to continue with ``--resume``).
 """
 
 from __future__ import annotations
@@ -46,7 +47,8 @@ def _register_edit(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", "-o", metavar="DIR", help="output folder (must be new or empty unless --force)")
     p.add_argument(
         "--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE",
-        help="override any pipeline key, e.g. --set edit.lr.means=0.002 (repeatable)",
+        help="override any pipeline key, e.g. --set edit.lr.means=0.002 (repeatable); with --resume only hooks.* keys, "
+        "e.g. --set hooks.NAME.enabled=false",
     )  # fmt: skip
     p.add_argument(
         "--image", metavar="PATH",
@@ -93,20 +95,21 @@ def run_edit_command(args: argparse.Namespace) -> int:
 
     quiet = bool(getattr(args, "quiet", False))
     if args.resume:
+        not_hooks = [item for item in args.overrides if not item.strip().startswith("hooks.")]
         conflicting = [
             flag for flag, value in (("--config", args.config), ("--roi", args.roi), ("--prompt", args.prompt),
-                                     ("--seed", args.seed), ("--set", args.overrides), ("--force", args.force),
+                                     ("--seed", args.seed), ("--set", not_hooks), ("--force", args.force),
                                      ("--image", args.image), ("--category", args.category))
             if value
         ]  # fmt: skip
         if conflicting:
             raise GaussEditError(
                 f"--resume continues a run with its stored pipeline; drop {', '.join(conflicting)} "
-                "(only SCENE, --iterations and --out may be given)"
+                "(only SCENE, --iterations, --out and --set hooks.* may be given)"
             )
         config = None
-        if args.iterations is not None:
-            config = _resume_config(Path(args.resume), args.iterations)
+        if args.iterations is not None or args.overrides:
+            config = _resume_config(Path(args.resume), args.iterations, args.overrides)
         try:
             result = run_edit(
                 args.scene, config, out_dir=args.out, resume=args.resume, progress=not quiet,
@@ -152,14 +155,18 @@ def _image_prompt(args: argparse.Namespace, quiet: bool) -> list[str]:
     return [f"concept.path={str(path)!r}", f"prompt.category={args.category!r}"]
 
 
-def _resume_config(run_dir: Path, iterations: int):
-    """The stored config of a run with ``edit.iterations`` replaced (to extend or finish a run)."""
+def _resume_config(run_dir: Path, iterations: int | None, hook_overrides: list[str] = ()):
+    """The stored config of a run with ``edit.iterations`` replaced (to extend or finish a run) and ``--set
+    hooks.*`` applied (hooks observe a run without changing its result, so they may differ on resume)."""
+    from gaussedit.config import apply_overrides
     from gaussedit.edit import edit_config_from_dict, latest_checkpoint, load_checkpoint
 
     data = load_checkpoint(latest_checkpoint(run_dir))
     stored = dict(data.state["config"])
-    stored["edit"] = dict(stored["edit"], iterations=iterations)
-    return edit_config_from_dict(stored, "--iterations")
+    if iterations is not None:
+        stored["edit"] = dict(stored["edit"], iterations=iterations)
+    stored = apply_overrides(stored, hook_overrides)
+    return edit_config_from_dict(stored, "--resume")
 
 
 def _log_done(result) -> None:

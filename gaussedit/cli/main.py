@@ -3,7 +3,12 @@
 Each subcommand lives in its own module of :mod:`gaussedit.cli` with a ``register(subparsers)`` function that
 adds its parser and sets ``func`` to a ``run(args) -> int`` callable. User errors (any
 :class:`~gaussedit.errors.GaussEditError`) print one line on stderr and exit with code 2, without a traceback
-unless ``--debug`` is given.
+unless ``--debug`` is given. A plugin (hook or component) that raises is a bug in that plugin: one line naming
+its kind, entry-point name and distribution, exit code 1 (traceback with ``--debug``; see docs/hooks.md).
+
+Logging: gaussedit's loggers and those of installed plugin distributions (the top-level packages their entry
+points name) share one handler and one format, at INFO (``--quiet``: WARNING, ``--debug``: DEBUG). Other
+libraries' loggers (numba, onnx, PIL, ...) are left at Python's default, WARNING.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ from gaussedit.errors import GaussEditError  # noqa: E402
 
 logger = logging.getLogger("gaussedit")
 
+EXIT_PLUGIN_FAILURE = 1
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
 
@@ -44,6 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
         cmd_eval,
         cmd_export_mesh,
         cmd_info,
+        cmd_pipelines,
         cmd_plugins,
         cmd_render,
     )
@@ -57,7 +64,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for module in (cmd_edit, cmd_concept, cmd_info, cmd_convert, cmd_render, cmd_export_mesh, cmd_eval, cmd_plugins):
+    for module in (cmd_edit, cmd_concept, cmd_info, cmd_convert, cmd_render, cmd_export_mesh, cmd_eval, cmd_plugins,
+                   cmd_pipelines):
         module.register(sub)
     return parser
 
@@ -66,11 +74,31 @@ def _configure_logging(debug: bool, quiet: bool) -> None:
     from rich.logging import RichHandler
 
     level = logging.DEBUG if debug else logging.WARNING if quiet else logging.INFO
-    handler = RichHandler(show_time=False, show_path=debug, rich_tracebacks=debug, markup=False)
-    root = logging.getLogger("gaussedit")
-    root.handlers[:] = [handler]
-    root.setLevel(level)
-    root.propagate = False
+    from rich.console import Console
+
+    handler = RichHandler(
+        console=Console(stderr=True), show_time=False, show_path=debug, rich_tracebacks=debug, markup=False
+    )  # logs on stderr: stdout stays for data (--json, pipelines show)
+    for name in ("gaussedit", *plugin_logger_names()):
+        log = logging.getLogger(name)
+        log.handlers[:] = [handler]
+        log.setLevel(level)
+        log.propagate = False
+
+
+def plugin_logger_names() -> list[str]:
+    """Top-level packages of the installed plugin entry points (without importing them), gaussedit's excluded."""
+    from importlib import metadata
+
+    from gaussedit.registry.spec import HOOKS_GROUP, KINDS
+
+    names: set[str] = set()
+    for group in (*KINDS.values(), HOOKS_GROUP):
+        for ep in metadata.entry_points(group=group):
+            top = ep.value.partition(":")[0].split(".")[0].strip()
+            if top and top != "gaussedit":
+                names.add(top)
+    return sorted(names)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -95,6 +123,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"gaussedit {args.command}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except Exception as exc:
+        if args.debug or not _is_plugin_failure(exc):
+            raise
+        print(f"gaussedit {args.command}: {exc}", file=sys.stderr)
+        return EXIT_PLUGIN_FAILURE
+
+
+def _is_plugin_failure(exc: BaseException) -> bool:
+    """Whether ``exc`` is a :class:`~gaussedit.registry.failures.PluginFailure` (imported lazily: the registry
+    pulls in torch, which ``gaussedit --help`` does not need)."""
+    from gaussedit.registry.failures import PluginFailure
+
+    return isinstance(exc, PluginFailure)
 
 
 if __name__ == "__main__":  # pragma: no cover

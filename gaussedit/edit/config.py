@@ -37,6 +37,7 @@ from typing import Any, Iterable, Literal, Mapping
 from gaussedit.config import ComponentRef, load_pipeline_mapping, normalize_components, validate_dataclass
 from gaussedit.edit.initialize import InitConfig, validate_init_config
 from gaussedit.errors import ConfigError
+from gaussedit.registry.hooks_config import check_hooks_section
 
 COMPONENT_KEYS = ("renderer", "guidance", "regularizer", "view_sampler", "regularizer_views", "concept", "refiner")
 """Top-level sections that name a component (``name`` + parameters)."""
@@ -401,6 +402,9 @@ class EditPipelineConfig:
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
     refine: RefineConfig = field(default_factory=RefineConfig)
     export: ExportConfig = field(default_factory=ExportConfig)
+    hooks: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """``[hooks.NAME]`` per hook plugin: ``enabled = false`` turns it off for the run; other keys are its
+    parameters (checked against the plugin's CONFIG when the engine starts; see docs/hooks.md)."""
 
 
 # ---------------------------------------------------------------------------------------------------- loading
@@ -546,6 +550,10 @@ def check_edit_config(config: EditPipelineConfig, label: str = "pipeline") -> No
     if config.evaluation.metric_views < 1:
         _fail(label, "evaluation.metric_views", f"must be at least 1, got {config.evaluation.metric_views}")
     _check_refine(config, label)
+    try:
+        check_hooks_section(config.hooks)
+    except ConfigError as exc:
+        raise ConfigError(f"{label}: {exc}") from None
     try:
         validate_init_config(config.init)
     except ConfigError as exc:

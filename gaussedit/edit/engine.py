@@ -45,6 +45,7 @@ from gaussedit.edit import checkpoint as ckpt
 from gaussedit.edit.config import EditPipelineConfig, edit_config_from_dict, load_edit_config
 from gaussedit.edit.concepts import apply_concept, build_concept, check_resume_concept, concept_summary
 from gaussedit.edit.export import prepare_mesh, write_mesh
+from gaussedit.edit.failures import stop_run
 from gaussedit.edit.densify import DensifyStats, densify_and_prune, is_densify_step, remap_adam_state
 from gaussedit.edit.initialize import initialize_edit
 from gaussedit.edit.progress import LoopProgress
@@ -56,6 +57,7 @@ from gaussedit.edit.views import check_view_setup, sampler_up_axis, step_views
 from gaussedit.errors import ConfigError, GaussEditError, PluginError
 from gaussedit.refine.stage import RefineStage
 from gaussedit.registry import BuildContext, Registry
+from gaussedit.registry.hooks_config import hook_settings, run_hook_manager
 from gaussedit.scene.gaussians import TENSOR_FIELDS, Gaussians
 
 logger = logging.getLogger(__name__)
@@ -230,6 +232,8 @@ class EditEngine:
         self.sh_degree = self.input_scene.sh_degree
         self.dtype = self.input_scene.dtype
         self._build_components()  # before the ROI split: a config mistake fails before any heavy work
+        self.hook_settings = hook_settings(self.registry, config.hooks)  # [hooks.*]: unknown names fail here
+        self._hooks: Any = None
         if self.concept is not None:
             self.prompts = build_prompts(config.prompt, self.concept)
         self.split = split_scene(self.input_scene, self.roi)
@@ -285,6 +289,14 @@ class EditEngine:
             )
         check_view_setup(cfg, guidance=self.guidance, regularizer=self.regularizer, view_sampler=self.view_sampler,
                          regularizer_views=self.regularizer_views)  # fmt: skip
+
+    @property
+    def hooks(self) -> Any:
+        """This run's hook caller: only the enabled hook plugins (built on first use; the registry's shared
+        manager is left as it is)."""
+        if self._hooks is None:
+            self._hooks = run_hook_manager(self.registry, self.hook_settings)
+        return self._hooks.hook
 
     @property
     def n_edit(self) -> int:
@@ -500,7 +512,7 @@ class EditEngine:
             return None
         path = ckpt.save_checkpoint(self.out_dir, self.checkpoint_data(), keep=self.config.edit.keep_checkpoints)
         logger.debug("checkpoint %s", path)
-        self.registry.hook_manager().hook.gaussedit_checkpoint(step=self.step, path=path)
+        self.hooks.gaussedit_checkpoint(step=self.step, path=path)
         return path
 
     def restore(self, data: ckpt.CheckpointData) -> None:
@@ -523,6 +535,7 @@ class EditEngine:
         mine = config_to_dict(self.config)
         for d in (stored, mine):
             d.get("edit", {}).pop("iterations", None)
+            d.pop("hooks", None)  # hooks observe the run; switching one off does not change the result
         if stored != mine:
             diff = sorted(k for k in set(stored) | set(mine) if stored.get(k) != mine.get(k))
             raise ckpt.CheckpointError(
@@ -573,7 +586,7 @@ class EditEngine:
         every, total = self.config.edit.checkpoint_every, self.config.edit.iterations
         losses = self.iteration(i)
         _, mode, which = self._last
-        self.registry.hook_manager().hook.gaussedit_iteration_end(
+        self.hooks.gaussedit_iteration_end(
             step=self.step, losses=losses, mode=mode, guidance=which
         )
         if every and self.step % every == 0 and self.step < total:
@@ -585,9 +598,21 @@ class EditEngine:
 
         Raises:
             EditInterrupted: on Ctrl-C (or a KeyboardInterrupt from a hook), after writing a checkpoint.
+            PluginFailure: a hook or a plugin component raised (one line naming it; see
+                :mod:`gaussedit.edit.failures` for the checkpoint and the failed report).
         """
+        created = self.out_dir is not None and not self.out_dir.exists()
+        try:
+            return self._run()
+        except Exception as exc:
+            failure = stop_run(self, exc, created_out_dir=created)
+            if failure is exc:
+                raise
+            raise failure from exc
+
+    def _run(self) -> EditResult:
         cfg = self.config.edit
-        hooks = self.registry.hook_manager().hook
+        hooks = self.hooks
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
         hooks.gaussedit_edit_start(
@@ -736,7 +761,7 @@ class EditEngine:
         if self.out_dir is not None:
             write_json(self.out_dir / REPORT_FILE, report)
             logger.info("edit finished: %s (report %s)", self.out_dir / SCENE_FILE, self.out_dir / REPORT_FILE)
-        self.registry.hook_manager().hook.gaussedit_edit_end(scene=final, report=report, out_dir=self.out_dir)
+        self.hooks.gaussedit_edit_end(scene=final, report=report, out_dir=self.out_dir)
         return EditResult(final, self.edited(), self.untouched, report, self.out_dir, self.roi)
 
 

@@ -324,7 +324,7 @@ class RefineStage:
         if engine.out_dir is None:
             return None
         path = ckpt.save_checkpoint(engine.out_dir, self.checkpoint_data(), keep=engine.config.edit.keep_checkpoints)
-        engine.registry.hook_manager().hook.gaussedit_checkpoint(step=engine.step + self.step, path=path)
+        engine.hooks.gaussedit_checkpoint(step=engine.step + self.step, path=path)
         return path
 
     def _restore(self, data: ckpt.CheckpointData) -> None:

@@ -55,3 +55,14 @@ def gaussedit_checkpoint(step: int, path: Any) -> None:
 @hookspec
 def gaussedit_edit_end(scene: Any, report: dict[str, Any], out_dir: Any) -> None:
     """Called once when the edit finished (not when it was interrupted), with the final scene and run report."""
+
+
+@hookspec
+def gaussedit_configure(config: Any) -> None:
+    """Called once per run, before :func:`gaussedit_edit_start`, on each enabled hook plugin alone, with its
+    validated ``[hooks.NAME]`` parameters.
+
+    ``config`` is an instance of the plugin's ``CONFIG`` dataclass (a module attribute, or an attribute of the
+    registered object) built from the section's keys other than ``enabled``; an
+    :class:`~gaussedit.registry.EmptyConfig` when the plugin exports no ``CONFIG``. See docs/hooks.md.
+    """

@@ -18,8 +18,9 @@ from typing import Any, Iterable, Mapping
 import pluggy
 
 from gaussedit.config.validate import config_to_dict, validate_dataclass
-from gaussedit.errors import PluginError
+from gaussedit.errors import GaussEditError, PluginError
 from gaussedit.registry import hookspecs
+from gaussedit.registry import failures
 from gaussedit.registry.spec import HOOKS_GROUP, KINDS, SHARED_KINDS, BuildContext, ComponentSpec
 
 logger = logging.getLogger(__name__)
@@ -78,6 +79,7 @@ class Registry:
             key: _info(key[0], eps[0]) for key, eps in self._entries.items()
         }
         self._hooks: pluggy.PluginManager | None = None
+        self._building: list[tuple[str, Any]] = []  # (where, config) of the builds in progress, outermost first
 
     # ------------------------------------------------------------------ lookup
     def names(self, kind: str) -> list[str]:
@@ -135,17 +137,57 @@ class Registry:
                 (name, validated config) and shared through ``context.cache``.
             where: dotted config path used in error messages (defaults to the kind).
         """
+        where = self._nested_where(kind, params, where)
         config = self.validate(kind, name, params, where=where)
         if context is None:
-            return self.spec(kind, name).build(config, BuildContext(registry=self))
+            return self._build(kind, name, config, BuildContext(registry=self), where)
         key = _cache_key(kind, name, config, context)
         if key is not None and key in context.cache:
             logger.debug("sharing the %s %r already built with the same parameters", kind, name)
             return context.cache[key]
-        component = self.spec(kind, name).build(config, context)
+        component = self._build(kind, name, config, context, where)
         if key is not None:
             context.cache[key] = component
         return component
+
+    def _build(self, kind: str, name: str, config: Any, context: BuildContext, where: str) -> Any:
+        """``spec.build``; a plugin's exception becomes a one-line :class:`PluginFailure` naming the component."""
+        spec = self.spec(kind, name)
+        self._building.append((where, config))
+        try:
+            return spec.build(config, context)
+        except (GaussEditError, failures.PluginFailure, KeyboardInterrupt):
+            raise
+        except Exception as exc:
+            culprit = self.blame(exc) or self._infos[(kind, name)]
+            raise failures.PluginFailure.raised(culprit, exc, "build", f" (building {where})") from exc
+        finally:
+            self._building.pop()
+
+    def _nested_where(self, kind: str, params: Mapping[str, Any] | None, where: str | None) -> str:
+        """The user's dotted path of a component built inside another one's build.
+
+        A component building another (SDS its ``model`` from ``model_params``) often passes no ``where`` or a
+        relative one; prefix it with the outer component's path and, without one, find the outer config field
+        holding these parameters, so errors quote ``guidance.model_params.chanels``, not ``model.chanels``.
+        """
+        if not self._building:
+            return where or kind
+        outer, outer_config = self._building[-1]
+        if where:
+            return where if where == outer or where.startswith(outer + ".") else f"{outer}.{where}"
+        wanted = dict(params or {})
+        for field_name, value in vars(outer_config).items() if hasattr(outer_config, "__dict__") else ():
+            if isinstance(value, Mapping) and dict(value) == wanted and field_name.endswith("params"):
+                return f"{outer}.{field_name}"
+        return f"{outer}.{kind}"
+
+    def blame(self, exc: BaseException) -> PluginInfo | None:
+        """The loaded plugin (entry point) whose code raised ``exc``, from the modules of its traceback frames.
+
+        gaussedit's own modules are ignored; None when no third-party plugin's package is in the traceback.
+        """
+        return failures.blame(exc, [info for info in self._infos.values() if info.status == "ok"])
 
     # ------------------------------------------------------------------ listing
     def plugins(self) -> list[PluginInfo]:
@@ -176,6 +218,14 @@ class Registry:
                 info.status, info.description = "ok", _first_line(getattr(plugin, "__doc__", "") or "")
         self._hooks = pm
         return pm
+
+    def names_of_hooks(self) -> list[str]:
+        """Entry-point names of the ``gaussedit.hooks`` plugins, sorted (broken ones included)."""
+        return sorted(name for k, name in self._entries if k == "hooks")
+
+    def hook_plugin_name(self, name: str) -> str:
+        """The name a hook entry point is registered under in :meth:`hook_manager` (``distribution:name``)."""
+        return f"{self._infos[('hooks', name)].distribution}:{name}"
 
     # ------------------------------------------------------------------ internals
     def _load(self, key: tuple[str, str]) -> None:

@@ -25,6 +25,7 @@ from gaussedit.testing.conformance import (
     check_view_sampler,
     registry_with,
 )
+from gaussedit.testing.distributions import pip_install, write_distribution
 from gaussedit.testing.fixtures import (
     demo_scene,
     make_cameras,
@@ -50,10 +51,12 @@ __all__ = [
     "check_view_sampler",
     "demo_scene",
     "make_cameras",
+    "pip_install",
     "random_images",
     "registry_with",
     "scene_context",
     "shrink_pipeline",
     "tiny_edit_config",
     "tiny_edit_mapping",
+    "write_distribution",
 ]

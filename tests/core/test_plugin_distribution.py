@@ -9,13 +9,9 @@ from pathlib import Path
 
 import pytest
 
+from gaussedit.testing import pip_install, write_distribution
+
 REPO = Path(__file__).resolve().parents[2]
-
-
-def pip_install(target: Path, *projects: Path) -> None:
-    cmd = [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
-           "--disable-pip-version-check", "--target", str(target), *map(str, projects)]
-    subprocess.run(cmd, check=True, capture_output=True, timeout=300)
 
 
 def run_python(target: Path, code: str) -> subprocess.CompletedProcess:
@@ -31,21 +27,11 @@ def run_cli(target: Path, *args: str) -> subprocess.CompletedProcess:
 def installed(tmp_path_factory):
     """The example plugin plus a distribution whose module raises on import, both pip-installed."""
     root = tmp_path_factory.mktemp("dists")
-    broken = root / "broken-dist"
-    (broken / "broken_gaussedit_plugin").mkdir(parents=True)
-    (broken / "broken_gaussedit_plugin" / "__init__.py").write_text("raise ImportError('needs libfoo.so')\n")
-    (broken / "pyproject.toml").write_text(textwrap.dedent('''
-        [build-system]
-        requires = ["setuptools>=68"]
-        build-backend = "setuptools.build_meta"
-        [project]
-        name = "broken-gaussedit-plugin"
-        version = "9.9.9"
-        [project.entry-points."gaussedit.renderers"]
-        broken-renderer = "broken_gaussedit_plugin:SPEC"
-        [tool.setuptools]
-        packages = ["broken_gaussedit_plugin"]
-    '''))
+    broken = write_distribution(
+        root / "broken-dist", "broken-gaussedit-plugin",
+        {"broken_gaussedit_plugin/__init__.py": "raise ImportError('needs libfoo.so')\n"},
+        {"gaussedit.renderers": {"broken-renderer": "broken_gaussedit_plugin:SPEC"}}, version="9.9.9",
+    )  # fmt: skip
     target = root / "site"
     pip_install(target, REPO / "examples" / "gaussedit-example-plugin", broken)
     return target

@@ -7,16 +7,14 @@ whose denoiser returns the wrong shape) fails with its one-line message.
 from __future__ import annotations
 
 import shutil
-import subprocess
 import sys
-import textwrap
 from importlib import metadata
 from pathlib import Path
 
 import pytest
 
 from gaussedit.registry import HOOKS_GROUP, KINDS, Registry
-from gaussedit.testing import CHECKS, ConformanceError, check_model
+from gaussedit.testing import CHECKS, ConformanceError, check_model, pip_install, write_distribution
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -54,12 +52,6 @@ SPEC = ComponentSpec(kind="model", description="broken on purpose", config=Confi
 '''
 
 
-def pip_install(target: Path, *projects: Path) -> None:
-    cmd = [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
-           "--disable-pip-version-check", "--target", str(target), *map(str, projects)]  # fmt: skip
-    subprocess.run(cmd, check=True, capture_output=True, timeout=300)
-
-
 @pytest.fixture(scope="module")
 def installed(tmp_path_factory):
     """(registry, dists): a Registry of the installed plugins plus the two distributions pip-installed into a
@@ -68,21 +60,10 @@ def installed(tmp_path_factory):
     example = root / "example"  # a copy, so the build leaves the checkout's example folder alone
     shutil.copytree(REPO / "examples" / "gaussedit-example-plugin", example,
                     ignore=shutil.ignore_patterns("build", "*.egg-info", "__pycache__"))  # fmt: skip
-    broken = root / "broken"
-    (broken / "broken_gaussedit_model").mkdir(parents=True)
-    (broken / "broken_gaussedit_model" / "__init__.py").write_text(BROKEN_MODULE)
-    (broken / "pyproject.toml").write_text(textwrap.dedent('''
-        [build-system]
-        requires = ["setuptools>=68"]
-        build-backend = "setuptools.build_meta"
-        [project]
-        name = "broken-gaussedit-model"
-        version = "0.0.1"
-        [project.entry-points."gaussedit.models"]
-        broken-model = "broken_gaussedit_model:SPEC"
-        [tool.setuptools]
-        packages = ["broken_gaussedit_model"]
-    '''))
+    broken = write_distribution(
+        root / "broken", "broken-gaussedit-model", {"broken_gaussedit_model/__init__.py": BROKEN_MODULE},
+        {"gaussedit.models": {"broken-model": "broken_gaussedit_model:SPEC"}},
+    )
     target = root / "site"
     pip_install(target, example, broken)
     groups = {*KINDS.values(), HOOKS_GROUP}
