@@ -28,7 +28,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor
@@ -89,16 +88,11 @@ class LearnConfig:
 
 # ---------------------------------------------------------------------------------------------- images
 def load_image(path: Path, *, mode: str = "RGB") -> Tensor:
-    """(C, H, W) float32 in [0, 1] (C = 3 for "RGB", 1 for "L") from an image file."""
-    from PIL import Image, UnidentifiedImageError
+    """(C, H, W) float32 in [0, 1] (C = 3 for "RGB", 1 for "L") from an image file, channel first as the learning
+    loop crops them (:func:`gaussedit.io.images.load_image`)."""
+    from gaussedit.io.images import load_image as read_image
 
-    try:
-        with Image.open(path) as image:
-            array = np.asarray(image.convert(mode), dtype=np.float32) / 255.0
-    except (OSError, UnidentifiedImageError) as exc:
-        raise ConfigError(f"{path} is not a readable image ({exc}); pass PNG or JPEG files") from None
-    tensor = torch.from_numpy(array.copy())
-    return tensor[None] if tensor.ndim == 2 else tensor.permute(2, 0, 1).contiguous()
+    return read_image(path, mode=mode).permute(2, 0, 1).contiguous()
 
 
 def image_files(folder: str | Path, what: str = "images") -> list[Path]:

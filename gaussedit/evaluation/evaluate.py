@@ -164,24 +164,9 @@ def load_reference_image(path: str | os.PathLike[str]) -> Tensor:
     Raises:
         GaussEditError: the file is missing or not an image PIL can read.
     """
-    from PIL import Image, UnidentifiedImageError
+    from gaussedit.io.images import load_image
 
-    p = Path(path)
-    if not p.is_file():
-        raise GaussEditError(f"--reference {str(p)!r}: no such image file")
-    try:
-        with Image.open(p) as im:
-            im.load()
-            rgba = im.convert("RGBA")
-    except (UnidentifiedImageError, OSError, ValueError) as exc:
-        raise GaussEditError(f"--reference {str(p)!r}: not a readable image ({type(exc).__name__}); pass a PNG or "
-                             "JPEG file") from None  # fmt: skip
-    import numpy as np
-
-    array = np.asarray(rgba, dtype=np.float32) / 255.0
-    rgb, alpha = array[..., :3], array[..., 3:]
-    white = np.asarray(BACKGROUND, dtype=np.float32)
-    return torch.from_numpy(rgb * alpha + white * (1.0 - alpha))[None].contiguous()
+    return load_image(path, background=BACKGROUND, label=f"--reference {str(path)!r}")[None]
 
 
 def _reference_tensor(reference: Tensor) -> Tensor:

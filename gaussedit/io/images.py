@@ -1,4 +1,4 @@
-"""PNG images of renders: float tensors in [0, 1] -> 8-bit files, written atomically."""
+"""Images: renders (float tensors in [0, 1]) to 8-bit PNG files written atomically, and image files read back."""
 
 from __future__ import annotations
 
@@ -44,3 +44,38 @@ def save_png(image: Tensor, path: str | Path) -> None:
     with atomic_write(path) as f:
         f.write(buffer.getvalue())
 
+
+def load_image(
+    path: str | Path, *, mode: str = "RGB", background: tuple[float, float, float] | None = None, label: str = ""
+) -> Tensor:
+    """An image file as an (H, W, C) float32 tensor in [0, 1] (C = 3 for ``mode`` "RGB", 1 for "L").
+
+    With ``background`` an RGB image's transparency is composited over that colour; without, PIL's conversion
+    drops it.
+
+    Raises:
+        GaussEditError: the file is missing or not an image PIL can read; the message starts with ``label`` (default
+            the path).
+    """
+    from PIL import Image, UnidentifiedImageError
+
+    from gaussedit.errors import GaussEditError
+
+    path = Path(path)
+    where = label or str(path)
+    if not path.is_file():
+        raise GaussEditError(f"{where}: no such image file")
+    try:
+        with Image.open(path) as image:
+            image.load()
+            converted = image.convert("RGBA" if background is not None and mode == "RGB" else mode)
+    except (UnidentifiedImageError, OSError, ValueError) as exc:
+        message = f"{where} is not a readable image ({type(exc).__name__}); pass a PNG or JPEG file"
+        raise GaussEditError(message) from None
+    array = np.asarray(converted, dtype=np.float32) / 255.0
+    if array.ndim == 2:
+        array = array[..., None]
+    if background is not None and mode == "RGB":
+        rgb, alpha = array[..., :3], array[..., 3:]
+        array = rgb * alpha + np.asarray(background, dtype=np.float32) * (1.0 - alpha)
+    return torch.from_numpy(np.ascontiguousarray(array))
