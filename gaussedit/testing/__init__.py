@@ -10,10 +10,9 @@ Importable without pytest; the pytest fixtures live in :mod:`gaussedit.testing.p
 
 from __future__ import annotations
 
+from gaussedit.testing.checker import ConformanceError, ConformanceReport, registry_with
 from gaussedit.testing.conformance import (
     CHECKS,
-    ConformanceError,
-    ConformanceReport,
     check_component,
     check_concept,
     check_encoder,
@@ -23,7 +22,6 @@ from gaussedit.testing.conformance import (
     check_renderer,
     check_sampler,
     check_view_sampler,
-    registry_with,
 )
 from gaussedit.testing.distributions import pip_install, write_distribution
 from gaussedit.testing.fixtures import (
