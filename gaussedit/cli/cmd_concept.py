@@ -11,6 +11,7 @@ import argparse
 import logging
 from pathlib import Path
 
+from gaussedit.cli.args import finite_float
 from gaussedit.errors import GaussEditError
 
 logger = logging.getLogger(__name__)
@@ -38,12 +39,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     learn.add_argument("--token", default="<v1>", help="the added token (default <v1>)")
     learn.add_argument("--steps", type=int, default=250, help="optimisation steps (default 250, as the paper)")
     learn.add_argument("--batch-size", type=int, default=1, help="images per step (default 1)")
-    learn.add_argument("--lr", type=float, default=5e-3, help="learning rate of the token row (default 5e-3)")
-    learn.add_argument("--kv-lr", type=float, default=1e-5, help="learning rate of the K/V weights (default 1e-5)")
+    learn.add_argument("--lr", type=finite_float, default=5e-3, help="learning rate of the token row (default 5e-3)")
+    learn.add_argument("--kv-lr", type=finite_float, default=1e-5, help="learning rate of the K/V weights (default 1e-5)")
     learn.add_argument("--no-kv", action="store_true", help="learn the token alone, not the K/V weights")
     learn.add_argument("--masks", metavar="DIR", help="masks with the images' names: the loss counts where set")
     learn.add_argument("--prior", metavar="DIR", help="prior-preservation images of the category")
-    learn.add_argument("--prior-weight", type=float, default=1.0, help="weight of the prior loss (default 1)")
+    learn.add_argument("--prior-weight", type=finite_float, default=1.0, help="weight of the prior loss (default 1)")
     learn.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     learn.add_argument("--force", action="store_true", help="overwrite an existing --out file")
     learn.set_defaults(func=run_learn_command)

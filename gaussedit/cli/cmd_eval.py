@@ -11,6 +11,7 @@ import argparse
 import logging
 from pathlib import Path
 
+from gaussedit.cli.args import finite_float
 from gaussedit.errors import GaussEditError
 
 logger = logging.getLogger(__name__)
@@ -41,8 +42,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "built-in name (default: mock-encoders, i.e. mock-clip and mock-dino)")  # fmt: skip
     p.add_argument("--roi", metavar="SPEC", help="centre the views on this region: box:XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX, "
                    "sphere:CX,CY,CZ,R or obb:CX,CY,CZ,HX,HY,HZ,QW,QX,QY,QZ")  # fmt: skip
-    p.add_argument("--elevation", type=float, default=20.0, help="camera elevation in degrees (default 20)")
-    p.add_argument("--fov", type=float, default=50.0, help="horizontal field of view in degrees (default 50)")
+    p.add_argument("--elevation", type=finite_float, default=20.0, help="camera elevation in degrees (default 20)")
+    p.add_argument("--fov", type=finite_float, default=50.0, help="horizontal field of view in degrees (default 50)")
     p.add_argument("--up", default="+z", choices=["+z", "-z", "+y", "-y", "+x", "-x"], help="world up axis (+z)")
     p.add_argument("--out", "-o", metavar="DIR", help=f"output folder (default: '{DEFAULT_OUT_NAME}' beside EDITED); "
                    "must be new or empty unless --force")  # fmt: skip

@@ -13,6 +13,7 @@ import argparse
 import logging
 from pathlib import Path
 
+from gaussedit.cli.args import finite_float
 from gaussedit.errors import GaussEditError
 
 logger = logging.getLogger(__name__)
@@ -38,9 +39,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resolution", type=int, default=128, help="grid points along the longest side (default 128)")
     p.add_argument("--faces", type=int, help="decimate to at most about this many faces (default: no decimation)")
     p.add_argument(
-        "--min-opacity", type=float, default=0.05, help="ignore Gaussians less opaque than this (default 0.05)"
+        "--min-opacity", type=finite_float, default=0.05, help="ignore Gaussians less opaque than this (default 0.05)"
     )
-    p.add_argument("--level", type=float, help="absolute iso level of the opacity density (default: automatic)")
+    p.add_argument("--level", type=finite_float, help="absolute iso level of the opacity density (default: automatic)")
     p.add_argument(
         "--components", type=int, help="keep only this many largest connected pieces (default: keep all)"
     )

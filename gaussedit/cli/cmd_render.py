@@ -8,6 +8,7 @@ from pathlib import Path
 
 import torch
 
+from gaussedit.cli.args import finite_float
 from gaussedit.errors import GaussEditError
 
 logger = logging.getLogger(__name__)
@@ -27,9 +28,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--renderer", default="cpu", help="renderer entry-point name (default: cpu)")
     p.add_argument("--views", type=int, default=8, help="orbit: number of views (default 8)")
     p.add_argument("--size", type=int, default=256, help="orbit: image width and height in pixels (default 256)")
-    p.add_argument("--elevation", type=float, default=20.0, help="orbit: elevation in degrees (default 20)")
-    p.add_argument("--fov", type=float, default=50.0, help="orbit: horizontal field of view in degrees")
-    p.add_argument("--radius", type=float, help="orbit: camera distance (default: from the scene's extent)")
+    p.add_argument("--elevation", type=finite_float, default=20.0, help="orbit: elevation in degrees (default 20)")
+    p.add_argument("--fov", type=finite_float, default=50.0, help="orbit: horizontal field of view in degrees")
+    p.add_argument("--radius", type=finite_float, help="orbit: camera distance (default: from the scene's extent)")
     p.add_argument("--up", default="+z", choices=["+z", "-z", "+y", "-y", "+x", "-x"], help="orbit: world up axis (default +z)")
     p.add_argument(
         "--background", default="0,0,0", help="background colour as R,G,B in [0, 1] (default 0,0,0)"
@@ -51,9 +52,9 @@ def _parse_rgb(text: str) -> torch.Tensor:
 def run(args: argparse.Namespace) -> int:
     from gaussedit.cameras import load_cameras, orbit_views
     from gaussedit.io import load_scene
+    from gaussedit.io.images import save_png
     from gaussedit.registry import Registry
     from gaussedit.render import render_gaussians
-    from gaussedit.io.images import save_png
     from gaussedit.scene.stats import robust_bounds
 
     if args.views < 1 or args.size < 8:

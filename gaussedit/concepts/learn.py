@@ -21,6 +21,7 @@ The row starts from the category word's own embedding. Every random draw comes f
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import logging
 import sys
@@ -75,6 +76,9 @@ class LearnConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
+        from gaussedit.config.validate import check_finite
+
+        check_finite(dataclasses.asdict(self), "learning")
         if self.steps < 1 or self.batch_size < 1:
             raise ConfigError(f"steps ({self.steps}) and batch size ({self.batch_size}) must be at least 1")
         lo, hi = self.crop_scale

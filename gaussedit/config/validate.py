@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import typing
 from functools import lru_cache
 from typing import Any, Mapping, TypeVar
@@ -78,6 +79,7 @@ def validate_dataclass(cls: type[T], data: Mapping[str, Any], where: str = "") -
         ConfigError: one line naming the key, the expected type and the value found.
     """
     _check_keys(cls, data, where)
+    check_finite(data, where)
     try:
         payload = json.dumps(dict(data))
     except (TypeError, ValueError) as exc:
@@ -94,6 +96,19 @@ def validate_dataclass(cls: type[T], data: Mapping[str, Any], where: str = "") -
         detail = err["msg"][0].lower() + err["msg"][1:]
         suffix = f" (expected {expected})" if expected else ""
         raise ConfigError(f"{key}: {detail}, got {found}{suffix}") from None
+
+
+def check_finite(value: Any, where: str = "") -> None:
+    """No NaN or infinity anywhere in a config value (nested tables and lists included): every float parameter is
+    a finite number, so no range check downstream can be fooled by NaN."""
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ConfigError(f"{where or 'config'}: must be a finite number, got {value}")
+    if isinstance(value, Mapping):
+        for key, item in value.items():
+            check_finite(item, _join(where, key))
+    elif isinstance(value, (list, tuple)):
+        for index, item in enumerate(value):
+            check_finite(item, _join(where, index))
 
 
 def _expected_type(cls: type, loc: tuple) -> str | None:

@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any, Iterable, Literal, Mapping
 
 from gaussedit.config import ComponentRef, load_pipeline_mapping, normalize_components, validate_dataclass
+from gaussedit.config.validate import check_finite
 from gaussedit.edit.initialize import InitConfig, validate_init_config
 from gaussedit.errors import ConfigError
 from gaussedit.registry.hooks_config import check_hooks_section
@@ -466,6 +467,7 @@ def edit_config_from_mapping(data: Mapping[str, Any], label: str = "pipeline") -
     if isinstance(concept, Mapping) and "name" not in concept and "path" in concept:
         data["concept"] = {"name": "file", **concept}  # [concept] path = "..." is the built-in "file" plugin
     try:
+        check_finite(data)  # on the tables as written, so the message quotes the user's path
         normalized = normalize_components(data, COMPONENT_KEYS)
         config = validate_dataclass(EditPipelineConfig, normalized)
     except ConfigError as exc:
