@@ -37,6 +37,7 @@ from torch import Tensor
 from gaussedit.cameras.rotations import quaternion_to_rotation_matrix
 from gaussedit.cameras.views import View
 from gaussedit.errors import CameraFormatError
+from gaussedit.text_files import read_text_file
 
 logger = logging.getLogger(__name__)
 
@@ -249,12 +250,8 @@ def load_colmap(path: str | Path, *, images_dir: str | Path | None = None) -> li
 # ---------------------------------------------------------------------------------------------- text format
 def _data_lines(path: Path) -> list[tuple[int, str]]:
     """(1-based line number, line) of the non-comment lines, blank lines kept (images.txt needs them)."""
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise CameraFormatError(f"{path}: cannot read the COLMAP file ({exc.strerror or exc})") from None
-    except UnicodeDecodeError:
-        raise CameraFormatError(f"{path}: not a text file; a binary model must be named .bin") from None
+    text = read_text_file(path, what="COLMAP text file", error=CameraFormatError,
+                          fix="a binary COLMAP model must be named .bin")  # fmt: skip
     return [(i + 1, line.strip()) for i, line in enumerate(text.splitlines()) if not line.lstrip().startswith("#")]
 
 

@@ -32,6 +32,7 @@ from torch import Tensor
 from gaussedit.cameras.camera import Cameras
 from gaussedit.cameras.views import CameraSet, View, batch_views
 from gaussedit.errors import CameraFormatError
+from gaussedit.text_files import read_text_file
 
 logger = logging.getLogger(__name__)
 
@@ -109,10 +110,7 @@ def load_nerf_transforms(path: str | Path, *, width: int | None = None, height: 
 
 # ---------------------------------------------------------------------------------------------- helpers
 def _read_json(path: Path) -> dict[str, Any]:
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise CameraFormatError(f"{path}: cannot read the cameras file ({exc.strerror or exc})") from None
+    text = read_text_file(path, what="cameras file", error=CameraFormatError)
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:

@@ -233,14 +233,19 @@ def orbit_views(
         Cameras on the device of ``center``, in its floating dtype (float32 otherwise).
 
     Raises:
-        ConfigError: for n < 1, a non-positive radius or size, or a field of view outside (0, 180).
+        ConfigError: for n < 1, a non-positive radius or size, an elevation outside [-90, 90] or a field of view
+            outside (0, 180).
     """
     if n < 1:
         raise ConfigError(f"orbit view count is {n}; expected at least 1")
     if not (radius > 0 and math.isfinite(radius)):
         raise ConfigError(f"orbit radius is {radius}; expected a positive distance")
+    if not -90 <= elevation_deg <= 90:
+        raise ConfigError(f"orbit elevation is {elevation_deg} degrees; expected a value in [-90, 90]")
     if not 0 < fov_deg < 180:
         raise ConfigError(f"orbit field of view is {fov_deg} degrees; expected a value in (0, 180)")
+    if not math.isfinite(azimuth_start_deg):
+        raise ConfigError(f"orbit start azimuth is {azimuth_start_deg} degrees; expected a finite angle")
     if width <= 0 or height <= 0:
         raise ConfigError(f"orbit image size {width}x{height} must be positive")
     center_t = torch.as_tensor(center)

@@ -52,7 +52,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from gaussedit.edit.roi import parse_roi, split_scene
     from gaussedit.io import load_scene
-    from gaussedit.mesh.extract import MESH_SUFFIXES, extract_mesh, save_mesh
+    from gaussedit.mesh.extract import MESH_SUFFIXES, check_mesh_args, extract_mesh, save_mesh
 
     src, dst = Path(args.scene), Path(args.output)
     if dst.suffix.lower() not in MESH_SUFFIXES:
@@ -67,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
         raise GaussEditError(f"output {str(dst)!r} is a folder; give a file name ending in .glb, .obj or .ply")
     if not (dst.parent if str(dst.parent) else Path(".")).is_dir():
         raise GaussEditError(f"output folder {str(dst.parent)!r} does not exist; create it first")
+    check_mesh_args(args.resolution, args.level, args.min_opacity, args.faces, None, args.components)
     roi = parse_roi(args.roi)
     scene = load_scene(src)
     part = split_scene(scene, roi).inside

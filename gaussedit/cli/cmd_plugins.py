@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 
+from gaussedit.errors import GaussEditError
 from gaussedit.registry import Registry
 
 
@@ -18,14 +19,28 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--json", action="store_true", help="print a JSON list instead of a table")
     p.add_argument(
-        "--kind", help="only this kind (renderer, guidance, model, sampler, refiner, view_sampler, concept, hooks)"
+        "--kind", help="only this kind (renderer, guidance, model, sampler, refiner, view_sampler, concept, encoder, hooks)"
     )
     p.set_defaults(func=run)
+
+
+def check_kind(kind: str) -> None:
+    """Refuse a ``--kind`` that is neither a component kind nor ``hooks`` (with the closest one suggested)."""
+    import difflib
+
+    from gaussedit.registry.spec import KINDS
+
+    known = [*KINDS, "hooks"]
+    if kind not in known:
+        close = difflib.get_close_matches(kind, known, n=1)
+        hint = f"did you mean {close[0]!r}? " if close else ""
+        raise GaussEditError(f"--kind {kind!r} is not a plugin kind; {hint}expected one of {', '.join(known)}")
 
 
 def run(args: argparse.Namespace) -> int:
     infos = Registry().plugins()
     if args.kind:
+        check_kind(args.kind)
         infos = [i for i in infos if i.kind == args.kind]
     if args.json:
         json.dump([i.as_dict() for i in infos], sys.stdout, indent=2)

@@ -55,10 +55,18 @@ def run(args: argparse.Namespace) -> int:
     from gaussedit.io.images import save_png
     from gaussedit.registry import Registry
     from gaussedit.render import render_gaussians
+    from gaussedit.render.budget import check_image_size
     from gaussedit.scene.stats import robust_bounds
 
     if args.views < 1 or args.size < 8:
         raise GaussEditError("--views must be at least 1 and --size at least 8")
+    check_image_size(args.size, args.size, what="--size", fix="choose a smaller --size")
+    if not -90 <= args.elevation <= 90:
+        raise GaussEditError(f"--elevation {args.elevation:g}: expected degrees in [-90, 90]")
+    if not 0 < args.fov < 180:
+        raise GaussEditError(f"--fov {args.fov:g}: expected degrees in (0, 180)")
+    if args.radius is not None and args.radius <= 0:
+        raise GaussEditError(f"--radius {args.radius:g}: expected a positive distance")
     background = _parse_rgb(args.background)
     out = Path(args.out)
     if out.exists() and any(out.glob("view_*.png")) and not args.force:
@@ -71,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
         cameras = load_cameras(args.cameras)
     else:
         center, extent = robust_bounds(scene)
-        radius = args.radius if args.radius else float(extent.norm()) * 1.1
+        radius = args.radius if args.radius is not None else float(extent.norm()) * 1.1
         cameras = orbit_views(
             args.views,
             center=center,

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 from gaussedit.errors import ConfigError
+from gaussedit.text_files import read_text_file
 
 
 @dataclass
@@ -66,7 +67,7 @@ def read_pipeline_text(source: str | Path) -> tuple[str, str]:
         if not path.is_file():
             raise ConfigError(f"pipeline file {str(path)!r} does not exist; pass a .toml file or one of: "
                               f"{', '.join(builtin_pipelines())}")
-        return path.read_text(encoding="utf-8"), str(path)
+        return read_text_file(path, what="pipeline file", error=ConfigError), str(path)
     name = str(source)
     if name not in builtin_pipelines():
         raise ConfigError(

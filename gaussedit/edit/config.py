@@ -36,9 +36,15 @@ from typing import Any, Iterable, Literal, Mapping
 
 from gaussedit.config import ComponentRef, load_pipeline_mapping, normalize_components, validate_dataclass
 from gaussedit.config.validate import check_finite
+from gaussedit.devices import check_device
 from gaussedit.edit.initialize import InitConfig, validate_init_config
 from gaussedit.errors import ConfigError
 from gaussedit.registry.hooks_config import check_hooks_section
+from gaussedit.render.budget import check_image_size
+from gaussedit.render.errors import RenderInputError
+
+MAX_LEARNING_RATE = 1e3
+"""Largest learning rate accepted (Adam steps are about lr in size; far beyond it float32 parameters overflow)."""
 
 COMPONENT_KEYS = ("renderer", "guidance", "regularizer", "view_sampler", "regularizer_views", "concept", "refiner")
 """Top-level sections that name a component (``name`` + parameters)."""
@@ -490,6 +496,12 @@ def _fail(label: str, key: str, message: str) -> None:
     raise ConfigError(f"{label}: {key}: {message}")
 
 
+def _check_rates(label: str, prefix: str, rates: Mapping[str, float]) -> None:
+    for name, value in rates.items():
+        if not 0 <= value <= MAX_LEARNING_RATE:
+            _fail(label, f"{prefix}.{name}", f"must be in [0, {MAX_LEARNING_RATE:g}], got {value}")
+
+
 def _check_milestones(label: str, key: str, milestones: list[int], n_values: int, what: str) -> None:
     if n_values != len(milestones) + 1:
         _fail(label, key, f"{len(milestones)} milestones need {len(milestones) + 1} {what}, got {n_values}")
@@ -515,9 +527,7 @@ def check_edit_config(config: EditPipelineConfig, label: str = "pipeline") -> No
         _fail(label, "edit.resolution", f"(width, height) must be at least 8 pixels each, got {list(e.resolution)}")
     if any(not 0.0 <= c <= 1.0 for c in e.background):
         _fail(label, "edit.background", f"is an RGB colour in [0, 1], got {list(e.background)}")
-    for name, value in vars(e.lr).items():
-        if value < 0:
-            _fail(label, f"edit.lr.{name}", f"must not be negative, got {value}")
+    _check_rates(label, "edit.lr", vars(e.lr))
     t = e.timesteps
     _check_milestones(label, "edit.timesteps", t.milestones, len(t.ranges), "ranges")
     for lo, hi in t.ranges:
@@ -552,6 +562,7 @@ def check_edit_config(config: EditPipelineConfig, label: str = "pipeline") -> No
     if config.evaluation.metric_views < 1:
         _fail(label, "evaluation.metric_views", f"must be at least 1, got {config.evaluation.metric_views}")
     _check_refine(config, label)
+    _check_image_memory(config, label)
     try:
         check_hooks_section(config.hooks)
     except ConfigError as exc:
@@ -560,8 +571,25 @@ def check_edit_config(config: EditPipelineConfig, label: str = "pipeline") -> No
         validate_init_config(config.init)
     except ConfigError as exc:
         raise ConfigError(f"{label}: {exc}") from None
-    if config.device != "cpu" and not config.device.startswith(("cuda", "mps")):
-        _fail(label, "device", f"expected 'cpu', 'cuda', 'cuda:N' or 'mps', got {config.device!r}")
+    try:
+        check_device(config.device)
+    except ConfigError as exc:
+        raise ConfigError(f"{label}: {exc}") from None
+
+
+def _check_image_memory(config: EditPipelineConfig, label: str) -> None:
+    """Every render size of the pipeline against the memory its buffers need (:mod:`gaussedit.render.budget`)."""
+    e, r = config.edit, config.refine
+    sizes = [("edit.resolution", e.resolution, e.batch_size), ("edit.preview", (e.preview.width, e.preview.height), 1)]
+    if e.regularizer.resolution is not None:
+        sizes.append(("edit.regularizer.resolution", e.regularizer.resolution, e.batch_size))
+    if r.iterations and r.resolution is not None:
+        sizes.append(("refine.resolution", r.resolution, r.batch_size))
+    for key, (width, height), views in sizes:
+        try:
+            check_image_size(int(width), int(height), cameras=int(views), what="the image size")
+        except RenderInputError as exc:
+            _fail(label, key, str(exc))
 
 
 def _check_refine(config: EditPipelineConfig, label: str) -> None:
@@ -583,5 +611,7 @@ def _check_refine(config: EditPipelineConfig, label: str) -> None:
         _fail(label, "refine.attributes", f"name Gaussian fields (sh_dc, sh_rest, opacity_logits, ...), got {r.attributes}")
     if r.mesh_resolution < 8 or config.export.resolution < 8 or r.texture_size < 4:
         _fail(label, "refine.mesh_resolution", "mesh grids need at least 8 cells a side and textures 4 pixels")
+    _check_rates(label, "refine.lr", vars(r.lr))
+    _check_rates(label, "refine", {"mesh_lr": r.mesh_lr})
     if r.checkpoint_every < 0:
         _fail(label, "refine.checkpoint_every", f"must be >= 0, got {r.checkpoint_every}")

@@ -29,6 +29,7 @@ from typing import Any
 
 from gaussedit.io.atomic import atomic_write
 from gaussedit.registry.spec import KINDS
+from gaussedit.text_files import read_text_file
 
 REPORT_VERSION = 1
 
@@ -85,4 +86,4 @@ def write_json(path: Path, data: Any) -> None:
 
 
 def read_json(path: Path) -> Any:
-    return json.loads(Path(path).read_text(encoding="utf-8"))
+    return json.loads(read_text_file(path, what="report"))

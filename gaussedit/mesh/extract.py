@@ -275,8 +275,9 @@ def _round_up(k: Tensor, limit: int) -> Tensor:
 
 
 # ---------------------------------------------------------------------------------------------- extraction
-def _check_args(resolution: int, level: float | None, min_opacity: float, target_faces: int | None,
-                padding: float | None, max_components: int | None) -> None:
+def check_mesh_args(resolution: int, level: float | None, min_opacity: float, target_faces: int | None,
+                    padding: float | None, max_components: int | None) -> None:
+    """Raise :class:`MeshError` (one line) for an unusable extraction argument, before any work is done."""
     if isinstance(resolution, bool) or not isinstance(resolution, int) or not (
         MIN_RESOLUTION <= resolution <= MAX_RESOLUTION
     ):
@@ -453,7 +454,7 @@ def extract_mesh(
         MeshError: no Gaussians, none inside the ROI, none opaque enough, no surface at the level, bad arguments.
         ConfigError: ``roi`` is a malformed spec string.
     """
-    _check_args(resolution, level, min_opacity, target_faces, padding, max_components)
+    check_mesh_args(resolution, level, min_opacity, target_faces, padding, max_components)
     if hole_radius is not None and not (math.isfinite(hole_radius) and hole_radius >= 0):
         raise MeshError(f"hole radius {hole_radius!r} must be a non-negative number (or None to choose it)")
     selected = _select(gaussians, roi, min_opacity)

@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from gaussedit.errors import ConfigError
+from gaussedit.text_files import read_text_file
 
 
 def read_json_object(path: Path, *, missing_ok: bool = False, fix: str = "re-export the model") -> dict[str, Any]:
@@ -18,9 +19,10 @@ def read_json_object(path: Path, *, missing_ok: bool = False, fix: str = "re-exp
     """
     if missing_ok and not path.is_file():
         return {}
+    text = read_text_file(path, what="JSON file", error=ConfigError)
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
         raise ConfigError(f"{path} is not readable JSON ({exc}); {fix}") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{path} holds {type(data).__name__}, not a JSON object; {fix}")

@@ -23,6 +23,7 @@ from torch import Tensor
 
 from gaussedit.errors import ConfigError
 from gaussedit.models.files import read_json_object
+from gaussedit.text_files import read_text_file
 
 logger = logging.getLogger(__name__)
 
@@ -193,7 +194,7 @@ def load_clip_tokenizer(folder: str | Path, max_length: int | None = None) -> Cl
     if vocab_path.is_file() and merges_path.is_file():
         vocab = read_json_object(vocab_path, fix="re-export the tokenizer")
         merges = []
-        for number, line in enumerate(merges_path.read_text(encoding="utf-8").splitlines(), start=1):
+        for number, line in enumerate(read_text_file(merges_path, what="merges file", error=ConfigError).splitlines(), start=1):
             if not line.strip() or line.startswith("#version"):
                 continue
             parts = line.split()

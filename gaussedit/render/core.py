@@ -24,6 +24,7 @@ import torch
 from torch import Tensor
 
 from gaussedit.protocols import RENDER_MODES
+from gaussedit.render.budget import check_image_size
 from gaussedit.render.errors import RenderInputError
 from gaussedit.render.projection import Projection, project_gaussians
 from gaussedit.render.sh import sh_colors
@@ -89,6 +90,7 @@ def check_inputs(
         raise RenderInputError(f"opacities has shape {tuple(opacities.shape)}; expected ({n},) or ({c}, {n})")
     if int(width) <= 0 or int(height) <= 0:
         raise RenderInputError(f"image size {width}x{height} must be positive")
+    check_image_size(int(width), int(height), cameras=c, channels=colors.shape[-1] + ("D" in render_mode))
     if sh_degree is None:
         if colors.ndim not in (2, 3) or colors.shape[-2] != n or (colors.ndim == 3 and colors.shape[0] != c):
             raise RenderInputError(

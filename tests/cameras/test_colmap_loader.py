@@ -184,4 +184,4 @@ def test_missing_model(tmp_path):
     _one_line_error(lambda: read_colmap_model(tmp_path), "no COLMAP model found")
     (tmp_path / "cameras.txt").write_bytes(b"\xff\xfe\x00binary")
     (tmp_path / "images.txt").write_text("")
-    _one_line_error(lambda: read_colmap_model(tmp_path), "not a text file")
+    _one_line_error(lambda: read_colmap_model(tmp_path), r"not UTF-8 text .*; a binary COLMAP model must be named .bin")
