@@ -57,7 +57,11 @@ def _register_edit(sub: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     p.add_argument("--category", metavar="WORD", help='category word of the image prompt, e.g. "horse"')
     p.add_argument("--concept-steps", type=int, default=250, metavar="N", help="learning steps for --image (250)")
-    p.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its newest checkpoint")
+    p.add_argument(
+        "--resume", metavar="DIR",
+        help="continue the run in DIR from its newest good checkpoint (a damaged newer one is renamed *.damaged, "
+        "with a warning), or from exactly the checkpoint FILE given",
+    )  # fmt: skip
     p.add_argument("--force", action="store_true", help="write into a non-empty --out folder")
     p.set_defaults(func=run_edit_command)
 
@@ -159,9 +163,10 @@ def _resume_config(run_dir: Path, iterations: int | None, hook_overrides: list[s
     """The stored config of a run with ``edit.iterations`` replaced (to extend or finish a run) and ``--set
     hooks.*`` applied (hooks observe a run without changing its result, so they may differ on resume)."""
     from gaussedit.config import apply_overrides
-    from gaussedit.edit import edit_config_from_dict, latest_checkpoint, load_checkpoint
+    from gaussedit.edit import edit_config_from_dict
+    from gaussedit.edit.checkpoint import resume_checkpoint
 
-    data = load_checkpoint(latest_checkpoint(run_dir))
+    _, data = resume_checkpoint(run_dir)  # the checkpoint run_edit will pick (a damaged newest one is set aside)
     stored = dict(data.state["config"])
     if iterations is not None:
         stored["edit"] = dict(stored["edit"], iterations=iterations)

@@ -7,14 +7,26 @@
 * ``adam/<group>/exp_avg``, ``adam/<group>/exp_avg_sq``, ``adam/<group>/step``: the Adam state of each
   per-attribute parameter group;
 * ``buffers/<name>``: other loop tensors (densification statistics);
-* the safetensors metadata ``gaussedit_checkpoint`` (the format version) and ``state``: a JSON document with the
-  step, seed, validated config, loss curve, timings, counts and a fingerprint of the input scene.
+* the safetensors metadata ``gaussedit_checkpoint`` (the format version), ``state``: a JSON document with the
+  step, seed, validated config, loss curve, timings, counts and a fingerprint of the input scene, and
+  ``gaussedit_sha256``: a digest of the state and every tensor (name, dtype, shape, bytes), so that a flipped bit
+  anywhere in the file is found (files written before it was added load without the check).
 
 Random state: the loop seeds one generator per iteration from (seed, iteration) (see
 :mod:`gaussedit.edit.schedule`), so the seed and the step are all a resume needs to draw the same numbers.
 
 Files are written atomically (:func:`gaussedit.io.atomic.atomic_write`), so an interruption while writing leaves
-the previous checkpoint intact, and only the newest ``keep`` checkpoints are kept.
+the previous checkpoint intact; only once the new file is complete and durable are the older ones beyond the
+newest ``keep`` deleted (never the file just written), so there is always a complete checkpoint on disk.
+
+Crash safety of a run folder (``--resume``, ``--force``):
+
+* :func:`remove_stale_temporaries` deletes the temporary files a killed write left behind (``.edited.ply.*.tmp``,
+  ``checkpoints/.step-000140.safetensors.*.tmp``); only those of gaussedit's own outputs.
+* :func:`resume_checkpoint` picks the checkpoint to continue from. Given a folder it takes the newest one that
+  loads and passes every check (:class:`DamagedCheckpoint`), sets each damaged newer one aside as
+  ``step-NNNNNN.safetensors.damaged`` (kept for inspection, invisible to :func:`list_checkpoints` and hence to
+  rotation) with one warning line each. Given a file it takes exactly that file, or fails.
 """
 
 from __future__ import annotations
@@ -39,11 +51,27 @@ logger = logging.getLogger(__name__)
 
 FORMAT_VERSION = "1"
 CHECKPOINT_DIR = "checkpoints"
+DAMAGED_SUFFIX = ".damaged"
 _NAME_RE = re.compile(r"^step-(\d{6,})\.safetensors$")
+_DIGEST_KEY = "gaussedit_sha256"
+_MESH_SUFFIXES = ("glb", "obj", "ply", "mtl", "png")  # edited_mesh.<format>, and an OBJ's material and texture
 
 
 class CheckpointError(GaussEditError):
     """A checkpoint folder or file is missing, foreign or damaged."""
+
+
+class DamagedCheckpoint(CheckpointError):
+    """A checkpoint file that cannot be resumed from: unreadable, truncated, changed, incomplete or non-finite.
+
+    Attributes:
+        path: the file.
+        reason: what is wrong, without the path (one line).
+    """
+
+    def __init__(self, path: Path, reason: str) -> None:
+        self.path, self.reason = Path(path), " ".join(reason.split())
+        super().__init__(f"{self.path}: {self.reason}; resume from another checkpoint or start the run again")
 
 
 @dataclass
@@ -118,14 +146,26 @@ def save_checkpoint(run_dir: Path, data: CheckpointData, *, keep: int = 2) -> Pa
             arrays[f"adam/{group}/{key}"] = _to_numpy(t)
     for name, t in data.buffers.items():
         arrays[f"buffers/{name}"] = _to_numpy(t)
-    state = dict(data.state, step=data.step)
-    payload = save(arrays, metadata={"gaussedit_checkpoint": FORMAT_VERSION, "state": json.dumps(state)})
+    state = json.dumps(dict(data.state, step=data.step))
+    metadata = {"gaussedit_checkpoint": FORMAT_VERSION, "state": state, _DIGEST_KEY: _digest(arrays, state)}
+    payload = save(arrays, metadata=metadata)
     path = folder / checkpoint_name(data.step)
-    with atomic_write(path) as f:
+    with atomic_write(path) as f:  # complete and fsync'ed (file and folder) before anything older is deleted
         f.write(payload)
-    for old in list_checkpoints(run_dir)[:-keep]:
+    others = [p for p in list_checkpoints(run_dir) if p != path]
+    for old in others[: max(0, len(others) - (keep - 1))]:
         old.unlink(missing_ok=True)
     return path
+
+
+def _digest(arrays: dict[str, np.ndarray], state: str) -> str:
+    """SHA-256 over the state document and every array's name, dtype, shape and bytes (in name order)."""
+    digest = hashlib.sha256(state.encode())
+    for key in sorted(arrays):  # little-endian, as safetensors stores them (a big-endian extra loads as '<')
+        array = np.ascontiguousarray(arrays[key].astype(arrays[key].dtype.newbyteorder("<"), copy=False))
+        digest.update(f"\0{key}\0{array.dtype.str}\0{array.shape}\0".encode())
+        digest.update(array.tobytes())
+    return digest.hexdigest()
 
 
 def list_checkpoints(run_dir: Path) -> list[Path]:
@@ -159,10 +199,15 @@ def latest_checkpoint(run_dir: Path) -> Path:
 
 
 def load_checkpoint(path: Path, *, device: torch.device | str = "cpu") -> CheckpointData:
-    """Read a checkpoint written by :func:`save_checkpoint`.
+    """Read a checkpoint written by :func:`save_checkpoint`, checking it on the way.
+
+    Checked: the file parses as safetensors, carries gaussedit's format version and a JSON state whose step
+    matches the file name, its digest (when present) matches, the Gaussians' tensors are all there with one row
+    per Gaussian, each Adam group has its moments (shaped like its parameter) and step, and the Gaussians', Adam
+    and buffer tensors are finite.
 
     Raises:
-        CheckpointError: the file is not a gaussedit checkpoint or is damaged.
+        DamagedCheckpoint: any of the above fails (one line naming the file and the reason).
     """
     from safetensors import safe_open
 
@@ -172,17 +217,34 @@ def load_checkpoint(path: Path, *, device: torch.device | str = "cpu") -> Checkp
             metadata = f.metadata() or {}
             arrays = {key: f.get_tensor(key) for key in f.keys()}
     except Exception as exc:  # safetensors raises its own error types for damaged files
-        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc}); "
-                              "resume from another one or start the run again") from None
+        raise DamagedCheckpoint(path, f"not a readable checkpoint ({type(exc).__name__}: {exc})") from None
     if metadata.get("gaussedit_checkpoint") != FORMAT_VERSION:
-        raise CheckpointError(f"{path}: not a gaussedit checkpoint of format {FORMAT_VERSION}")
+        raise DamagedCheckpoint(path, f"not a gaussedit checkpoint of format {FORMAT_VERSION}")
+    raw_state = metadata.get("state")
+    if raw_state is None:
+        raise DamagedCheckpoint(path, "incomplete checkpoint (missing 'state' metadata)")
+    stored_digest = metadata.get(_DIGEST_KEY)
+    if stored_digest is not None and stored_digest != _digest(arrays, raw_state):
+        raise DamagedCheckpoint(path, "checksum mismatch: the file changed after it was written")
     try:
-        state = json.loads(metadata["state"])
-        fields = {name: _tensor(arrays[f"gaussians/{name}"]) for name in TENSOR_FIELDS}
-    except (KeyError, ValueError) as exc:
-        raise CheckpointError(f"{path}: incomplete checkpoint (missing {exc}); resume from another one") from None
+        state = json.loads(raw_state)
+    except ValueError as exc:
+        raise DamagedCheckpoint(path, f"wrong metadata (state is not JSON: {exc})") from None
+    if not isinstance(state, dict) or not isinstance(state.get("step"), int) or state["step"] < 0:
+        raise DamagedCheckpoint(path, "wrong metadata (state has no step)")
+    named = _NAME_RE.match(path.name)
+    if named and int(named.group(1)) != state["step"]:
+        raise DamagedCheckpoint(path, f"wrong metadata (state step {state['step']} in a file named {path.name})")
+    missing = [f"gaussians/{name}" for name in TENSOR_FIELDS if f"gaussians/{name}" not in arrays]
+    if missing:
+        raise DamagedCheckpoint(path, f"incomplete checkpoint (missing {', '.join(missing)})")
+    _check_arrays(path, arrays)
+    fields = {name: _tensor(arrays[f"gaussians/{name}"]) for name in TENSOR_FIELDS}
     extras = {k[len("extras/"):]: v.copy() for k, v in arrays.items() if k.startswith("extras/")}
-    edited = Gaussians(**{k: v.to(device) for k, v in fields.items()}, extras=extras)
+    try:
+        edited = Gaussians(**{k: v.to(device) for k, v in fields.items()}, extras=extras).validate()
+    except GaussEditError as exc:
+        raise DamagedCheckpoint(path, f"inconsistent Gaussians ({exc})") from None
     optimizer: dict[str, dict[str, Tensor]] = {}
     buffers: dict[str, Tensor] = {}
     for key, value in arrays.items():
@@ -192,4 +254,124 @@ def load_checkpoint(path: Path, *, device: torch.device | str = "cpu") -> Checkp
             optimizer.setdefault(group, {})[name] = t.reshape(()) if name == "step" else t.to(device)
         elif key.startswith("buffers/"):
             buffers[key[len("buffers/"):]] = _tensor(value).to(device)
-    return CheckpointData(step=int(state["step"]), edited=edited, optimizer=optimizer, buffers=buffers, state=state)
+    return CheckpointData(step=state["step"], edited=edited, optimizer=optimizer, buffers=buffers, state=state)
+
+
+def _check_arrays(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Adam groups complete and shaped like their parameters; Gaussians, Adam state and buffers finite."""
+    groups: dict[str, dict[str, np.ndarray]] = {}
+    for key, value in arrays.items():
+        if key.startswith("adam/"):
+            parts = key.split("/", 2)
+            if len(parts) != 3:
+                raise DamagedCheckpoint(path, f"wrong tensor name {key!r}")
+            groups.setdefault(parts[1], {})[parts[2]] = value
+    for group, state in groups.items():
+        missing = [f"adam/{group}/{k}" for k in ("exp_avg", "exp_avg_sq", "step") if k not in state]
+        if missing:
+            raise DamagedCheckpoint(path, f"incomplete checkpoint (missing {', '.join(missing)})")
+        param = arrays.get(f"gaussians/{group}")  # refinement groups have no Gaussians field of their name
+        shape = param.shape if param is not None else state["exp_avg"].shape
+        if state["exp_avg"].shape != shape or state["exp_avg_sq"].shape != shape:
+            raise DamagedCheckpoint(path, f"adam/{group}: moments of shape {state['exp_avg'].shape}, "
+                                          f"{state['exp_avg_sq'].shape}; expected {shape}")  # fmt: skip
+    for key, value in arrays.items():
+        checked = key.startswith(("gaussians/", "adam/", "buffers/")) and value.dtype.kind in "fc"
+        if checked and not np.isfinite(value).all():
+            raise DamagedCheckpoint(path, f"non-finite values in {key}")
+
+
+def _short(path: Path, run_dir: Path) -> str:
+    try:
+        return str(path.relative_to(run_dir))
+    except ValueError:
+        return str(path)
+
+
+def resume_checkpoint(resume: str | Path, *, device: torch.device | str = "cpu") -> tuple[Path, CheckpointData]:
+    """The checkpoint ``--resume`` continues from, loaded and checked.
+
+    A file: exactly that file. A run folder (or its ``checkpoints/``): the newest checkpoint that loads; each newer
+    one that does not is renamed ``<name>.damaged`` (left for inspection; no longer listed, so rotation and later
+    resumes ignore it) with one warning line naming it and the reason.
+
+    Raises:
+        CheckpointError: no such folder, no checkpoint in it, the file given is damaged, or every checkpoint of
+            the folder is (one line; nothing is renamed then).
+    """
+    resume = Path(resume)
+    if resume.is_file():
+        return resume, _resumable(resume, load_checkpoint(resume, device=device))
+    latest_checkpoint(resume)  # its one-line errors: no such folder, no checkpoint in it
+    found = list(reversed(list_checkpoints(resume)))
+    damaged: list[DamagedCheckpoint] = []
+    for path in found:
+        try:
+            data = _resumable(path, load_checkpoint(path, device=device))
+        except DamagedCheckpoint as exc:
+            damaged.append(exc)
+            continue
+        for bad in damaged:
+            kept = _set_aside(bad.path)
+            logger.warning(
+                "checkpoint %s is damaged (%s); %s; resuming from %s", bad.path, bad.reason,
+                f"kept it as {kept.name}" if kept is not None else "could not rename it", path.name,
+            )  # fmt: skip
+        return path, data
+    folder = found[0].parent
+    reasons = "; ".join(f"{exc.path.name}: {exc.reason}" for exc in damaged)
+    raise CheckpointError(
+        f"--resume {str(resume)!r}: none of the {len(found)} checkpoint(s) in {str(folder)!r} can be resumed "
+        f"({reasons}); start the run again"
+    )
+
+
+def _resumable(path: Path, data: CheckpointData) -> CheckpointData:
+    """``data`` when its state holds what a resume reads (the run's config and loss curve)."""
+    for key in ("config", "loss_curve"):
+        if not isinstance(data.state.get(key), dict):
+            raise DamagedCheckpoint(path, f"wrong metadata (state has no {key!r} table)")
+    return data
+
+
+def _set_aside(path: Path) -> Path | None:
+    """Rename a damaged checkpoint to ``<name>.damaged`` (``.damaged.1``, ... when taken); None if it cannot."""
+    target = path.with_name(path.name + DAMAGED_SUFFIX)
+    n = 0
+    while target.exists():
+        n += 1
+        target = path.with_name(f"{path.name}{DAMAGED_SUFFIX}.{n}")
+    try:
+        path.rename(target)
+    except OSError:
+        return None
+    return target
+
+
+def _is_run_output(name: str) -> bool:
+    """Whether gaussedit writes a file of this name into a run folder (the engine's outputs, the mesh export with an
+    OBJ's sidecars, and ``gaussedit demo``'s ``input.ply``)."""
+    from gaussedit.edit.engine import OUTPUT_FILES
+    from gaussedit.edit.export import MESH_FILE
+
+    stem, _, suffix = name.partition(".")
+    return name in OUTPUT_FILES or name == "input.ply" or (stem == MESH_FILE and suffix in _MESH_SUFFIXES)
+
+
+def remove_stale_temporaries(run_dir: str | Path) -> list[Path]:
+    """Delete the temporary files that killed writes left in a run folder and its ``checkpoints/``.
+
+    Only :func:`gaussedit.io.atomic.atomic_write` temporaries of gaussedit's own outputs go (``edited.ply``, the
+    previews, ``report.json``, the demo's ``input.ply``, ``edited_mesh.*``, ``checkpoints/step-*.safetensors``);
+    every other file stays. Logs one line with the count when there were any. Returns the removed paths.
+    """
+    from gaussedit.io.atomic import remove_stale_temporaries as remove
+
+    run_dir = Path(run_dir)
+    removed = remove(run_dir, _is_run_output) + remove(checkpoint_dir(run_dir), lambda n: bool(_NAME_RE.match(n)))
+    if removed:
+        logger.info(
+            "removed %d stale temporary file%s of interrupted writes from %s: %s", len(removed),
+            "" if len(removed) == 1 else "s", run_dir, ", ".join(_short(p, run_dir) for p in removed),
+        )  # fmt: skip
+    return removed

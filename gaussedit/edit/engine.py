@@ -41,13 +41,15 @@ from torch import Tensor
 
 from gaussedit.cameras.camera import Cameras
 from gaussedit.config import config_to_dict
+from gaussedit.devices import check_device
 from gaussedit.edit import checkpoint as ckpt
-from gaussedit.edit.config import EditPipelineConfig, edit_config_from_dict, load_edit_config
 from gaussedit.edit.concepts import apply_concept, build_concept, check_resume_concept, concept_summary
+from gaussedit.edit.config import EditPipelineConfig, edit_config_from_dict, load_edit_config
+from gaussedit.edit.densify import DensifyStats, densify_and_prune, is_densify_step, remap_adam_state
 from gaussedit.edit.export import prepare_mesh, write_mesh
 from gaussedit.edit.failures import stop_run
-from gaussedit.edit.densify import DensifyStats, densify_and_prune, is_densify_step, remap_adam_state
 from gaussedit.edit.initialize import initialize_edit
+from gaussedit.edit.numerics import NumericalGuard
 from gaussedit.edit.progress import LoopProgress
 from gaussedit.edit.prompting import build_prompts
 from gaussedit.edit.report import REPORT_VERSION, software_versions, write_json
@@ -223,7 +225,7 @@ class EditEngine:
         self.scene_path = Path(scene_path).resolve() if scene_path is not None else None
         self.pipeline_label = pipeline_label
         self.show_progress = progress
-        self.device = torch.device(config.device)
+        self.device = check_device(config.device)
         self.timer = PhaseTimer()
         self.input_scene = scene.to(self.device).validate()
         self.fingerprint = ckpt.scene_fingerprint(self.input_scene)
@@ -282,6 +284,7 @@ class EditEngine:
             self.guidance = apply_concept(self.guidance, self.concept)
             if self.refiner is not None:
                 self.refiner = apply_concept(self.refiner, self.concept)
+        self.numerics = NumericalGuard.for_pipeline(cfg, "stage 2 (optimisation)", "edit.lr", LR_KEYS)
         self.regularizer_views = None
         if (views := cfg.regularizer_views) is not None:
             self.regularizer_views = reg.create(
@@ -429,14 +432,18 @@ class EditEngine:
             if not loss_terms:
                 raise PluginError(f"guidance {type(guidance).__name__} returned no 'loss_*' term; fix the plugin")
             loss = torch.stack([v.reshape(()) for v in loss_terms]).sum()
+            self.numerics.check_losses(i + 1, terms, plan.guidance)
         with t("loop_backward"):
             self.optimizer.zero_grad(set_to_none=True)
+            self.numerics.watch_images(images, plan.guidance)
             loss.backward()
+            self.numerics.check_gradients(i + 1, self.params)
         self._mutating = True
         with t("loop_optimizer"):
             if cfg.densify.enabled:
                 self.densify_stats.update(self.params["means"].grad)
             self.optimizer.step()
+            self.numerics.check_parameters(i + 1, self.params)
         if is_densify_step(cfg.densify, i):
             with t("loop_densify"):
                 self._densify(generator)
@@ -615,6 +622,7 @@ class EditEngine:
         hooks = self.hooks
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
+            ckpt.remove_stale_temporaries(self.out_dir)  # left by a killed write (--force, --resume)
         hooks.gaussedit_edit_start(
             config=self.config, scene=self.scene(), edited_count=self.n_edit, out_dir=self.out_dir
         )
@@ -832,14 +840,13 @@ def run_edit(
     data = None
     run_dir = None
     if resume is not None:
-        path = ckpt.latest_checkpoint(Path(resume))
-        data = ckpt.load_checkpoint(path)
+        path, data = ckpt.resume_checkpoint(Path(resume))  # the newest good one (damaged newer ones set aside)
         run_dir = path.parent.parent
         if out_dir is None:
             out_dir = run_dir
+        pipeline_label = pipeline_label or data.state.get("pipeline")  # also when --iterations/--set hooks.* gave one
         if config is None:
             config = edit_config_from_dict(data.state["config"], f"checkpoint {path.name}")
-            pipeline_label = pipeline_label or data.state.get("pipeline")
         if scene is None:
             stored = data.state.get("scene_path")
             if not stored or not Path(stored).is_file():

@@ -9,18 +9,77 @@ Used by the scene writers, and meant for the CLI and engine too (configs, report
 
     with atomic_write(out_path) as f:
         f.write(payload)
+
+After the replace the folder itself is fsync'ed too (where the OS allows it), so the new name is durable before a
+caller deletes older files (checkpoint rotation).
+
+A process killed with SIGKILL (or a power loss) cannot remove its temporary file: ``.<name>.<random>.tmp`` stays
+in the folder, ``<random>`` being ``tempfile.mkstemp``'s 8 characters. :func:`temporary_target` recognises such
+a name (the pattern is defined in this module only, with the ``mkstemp`` arguments) and :func:`remove_stale_temporaries`
+deletes the ones of chosen targets, e.g. when a run folder is reused or resumed.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import re
 import stat
 import tempfile
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import BinaryIO, Iterator
+from typing import BinaryIO
 
 _DEFAULT_UMASK = 0o022
+
+TEMP_SUFFIX = ".tmp"
+"""Suffix of :func:`atomic_write`'s temporary files (``.<name>.<random>.tmp``)."""
+_TEMP_RE = re.compile(r"^\.(?P<target>.+)\.[a-z0-9_]{8}" + re.escape(TEMP_SUFFIX) + r"$", re.DOTALL)
+# tempfile.mkstemp(prefix, suffix) names a file prefix + 8 characters of "abcdefghijklmnopqrstuvwxyz0123456789_" +
+# suffix; tests/edit/test_checkpoint.py checks this pattern against the names it really makes.
+
+
+def _temp_prefix(name: str) -> str:
+    return f".{name}."
+
+
+def temporary_target(name: str | os.PathLike[str]) -> str | None:
+    """The file name that a temporary file of :func:`atomic_write` was going to replace, or None.
+
+    ``".edited.ply.k3j_9x2a.tmp"`` -> ``"edited.ply"``; any other name (``"notes.tmp"``, ``".edited.ply.tmp"``,
+    ``"edited.ply"``) -> None. Only the base name of a path is looked at.
+    """
+    match = _TEMP_RE.match(Path(name).name)
+    return match.group("target") if match else None
+
+
+def stale_temporaries(folder: str | os.PathLike[str], accept: Callable[[str], bool]) -> list[Path]:
+    """Temporary files of :func:`atomic_write` in ``folder`` (not its subfolders) whose target name ``accept``
+    takes, sorted by name. Regular files only (no symlinks, no folders); a missing folder gives []."""
+    try:
+        entries = list(os.scandir(folder))
+    except (FileNotFoundError, NotADirectoryError):
+        return []
+    found = []
+    for entry in entries:
+        target = temporary_target(entry.name)
+        if target is not None and accept(target) and entry.is_file(follow_symlinks=False):
+            found.append(Path(entry.path))
+    return sorted(found)
+
+
+def remove_stale_temporaries(folder: str | os.PathLike[str], accept: Callable[[str], bool]) -> list[Path]:
+    """Delete what :func:`stale_temporaries` finds: the leftovers of writes that were killed part-way.
+
+    Only call it on a folder no other process is writing into at the same time (a live write's temporary file
+    looks the same). Returns the paths removed (one already gone is skipped).
+    """
+    removed = []
+    for path in stale_temporaries(folder, accept):
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()
+            removed.append(path)
+    return removed
 
 
 @contextlib.contextmanager
@@ -41,7 +100,7 @@ def atomic_write(path: str | os.PathLike[str]) -> Iterator[BinaryIO]:
     """
     target = Path(path)
     folder = target.parent if str(target.parent) else Path(".")
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=folder)
+    fd, tmp_name = tempfile.mkstemp(prefix=_temp_prefix(target.name), suffix=TEMP_SUFFIX, dir=folder)
     tmp = Path(tmp_name)
     try:
         with os.fdopen(fd, "wb") as f:
@@ -54,6 +113,21 @@ def atomic_write(path: str | os.PathLike[str]) -> Iterator[BinaryIO]:
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise
+    _fsync_folder(folder)
+
+
+def _fsync_folder(folder: Path) -> None:
+    """Make a rename in ``folder`` durable (POSIX); a no-op where folders cannot be opened (Windows)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def _target_mode(target: Path) -> int:

@@ -36,6 +36,7 @@ from torch import Tensor
 
 from gaussedit.cameras.camera import Cameras
 from gaussedit.edit import checkpoint as ckpt
+from gaussedit.edit.numerics import NumericalGuard, describe_component
 from gaussedit.edit.progress import LoopProgress
 from gaussedit.edit.schedule import make_generator
 from gaussedit.errors import ConfigError
@@ -82,6 +83,7 @@ class RefineStage:
         if self.strength is None:
             raise ConfigError("set refine.strength: the refiner has no default strength")
         t0 = time.perf_counter()
+        self.numerics = _refine_guard(cfg)
         self.step = 0
         self.history: dict[str, list[float]] = {"step": [], "loss": []}
         self.mesh: Any = None
@@ -213,9 +215,17 @@ class RefineStage:
                     context=engine.context_for("local", cams),
                 ).to(renders.dtype)  # fmt: skip
             )
+            refiner = describe_component("refiner", engine.config.refiner)
+            self.numerics.check_values(self.step, "targets", outs[-1], refiner)
         return torch.cat(outs)
 
     # ------------------------------------------------------------------ the loop
+    def _trained(self) -> dict[str, Tensor]:
+        """The tensors this stage optimises: G_e's refined attributes, or the mesh colours."""
+        if self.config.route == "mesh":
+            return {"color": self.color}
+        return {a: self.engine.params[a] for a in self.attributes}
+
     def iteration(self, k: int) -> float:
         """Refinement step ``k`` (0-based); returns its loss."""
         g = make_generator(self.engine.config.seed, STREAM_REFINE_STEP, k)
@@ -227,9 +237,13 @@ class RefineStage:
                 self.targets[index] = self.make_targets(renders, self.cameras[index], g)
         batch = torch.randint(0, len(self.cameras), (min(c.batch_size, len(self.cameras)),), generator=g)
         loss = reconstruction_loss(self.render(self.cameras, batch), self.targets[batch], c.ssim_weight)
+        self.numerics.check_losses(k + 1, {"loss_reconstruction": loss}, "reconstruction")
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        trained = self._trained()
+        self.numerics.check_gradients(k + 1, trained)
         self.optimizer.step()
+        self.numerics.check_parameters(k + 1, trained)
         if self.config.route == "mesh":
             with torch.no_grad():
                 self.color.clamp_(0.0, 1.0)
@@ -344,3 +358,12 @@ class RefineStage:
                 restored[index] = dict(saved)
         self.optimizer.load_state_dict({"state": restored, "param_groups": self.optimizer.state_dict()["param_groups"]})
         logger.info("resuming refinement at step %d of %d", self.step, self.config.iterations)
+
+
+def _refine_guard(config: Any) -> NumericalGuard:
+    """The numerical guard of stage 3 for an edit pipeline ``config``."""
+    from gaussedit.edit.engine import LR_KEYS
+
+    lr_keys = {name: f"refine.lr.{key}" for name, key in LR_KEYS.items()} | {"color": "refine.mesh_lr"}
+    return NumericalGuard("stage 3 (refinement)", describe_component("renderer", config.renderer),
+                          {"reconstruction": "the reconstruction loss (L1 + D-SSIM)"}, lr_keys)  # fmt: skip
