@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 from gaussedit.errors import GaussEditError
+from gaussedit.scene.up_axis import UP_CHOICES
 
 logger = logging.getLogger(__name__)
 
@@ -36,14 +37,17 @@ def _register_edit(sub: argparse._SubParsersAction) -> None:
         description="Edit a scene with GaussEdit's adaptive global-local SDS loop. PIPELINE is a TOML file or a "
         "built-in pipeline name (e.g. 'mock': CPU renderer + mock guidance). SPEC is box:XMIN,YMIN,ZMIN,XMAX,YMAX,"
         "ZMAX, sphere:CX,CY,CZ,R or obb:CX,CY,CZ,HX,HY,HZ,QW,QX,QY,QZ in scene coordinates. Writes DIR/edited.ply, "
-        "before.png, after.png, report.json and checkpoints/. See docs/editing.md.",
+        "before.png, after.png, turntable.mp4 (before | after), report.json and checkpoints/. See docs/editing.md.",
     )
-    p.add_argument("scene", nargs="?", help="input scene (.ply, .compressed.ply, .splat); optional with --resume")
+    p.add_argument("scene", nargs="?", help="input scene (.ply, .compressed.ply, .splat, .spz, .sog) or 3DGS "
+                   "training-output folder (its newest point_cloud/iteration_N); optional with --resume")
     p.add_argument("--config", "-c", metavar="PIPELINE", help="pipeline TOML file or built-in pipeline name")
     p.add_argument("--roi", metavar="SPEC", help="region to edit (overrides the pipeline's roi)")
     p.add_argument("--prompt", "-p", metavar="TEXT", help='object description, e.g. "a red sphere" (prompt.object)')
     p.add_argument("--seed", type=int, help="random seed (overrides the pipeline's seed)")
     p.add_argument("--iterations", "-n", type=int, help="optimisation steps (overrides edit.iterations)")
+    p.add_argument("--up", choices=UP_CHOICES, help="world up axis of the training views, previews and turntable "
+                   "(default auto: the pipeline's up_axis if set, else the scene's cameras, else estimated)")
     p.add_argument("--out", "-o", metavar="DIR", help="output folder (must be new or empty unless --force)")
     p.add_argument(
         "--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE",
@@ -72,7 +76,7 @@ def _register_demo(sub: argparse._SubParsersAction) -> None:
         help="edit the built-in demo scene (a cube on a ground plane -> 'a red sphere') with mock guidance",
         description="Build a procedural scene (a cube on a checkerboard ground plane), edit the cube into "
         f"'{DEMO_PROMPT}' with the built-in 'mock' pipeline (CPU renderer, mock guidance, no downloads), and write "
-        "input.ply, edited.ply, before.png, after.png, report.json and checkpoints/ to --out. It runs all three "
+        "input.ply, edited.ply, before.png, after.png, turntable.mp4, report.json and checkpoints/ to --out. It runs all three "
         f"stages: initialization, the SDS loop, then {DEMO_REFINE} texture-refinement steps (see docs/refine.md).",
     )
     p.add_argument("--out", "-o", default=DEMO_OUT, metavar="DIR", help=f"output folder (default {DEMO_OUT})")
@@ -96,6 +100,7 @@ def _interrupted(command: str, exc: BaseException) -> int:
 
 def run_edit_command(args: argparse.Namespace) -> int:
     from gaussedit.edit import EditInterrupted, load_edit_config, run_edit
+    from gaussedit.edit.up_axis import prepare_edit_scene
 
     quiet = bool(getattr(args, "quiet", False))
     if args.resume:
@@ -103,7 +108,7 @@ def run_edit_command(args: argparse.Namespace) -> int:
         conflicting = [
             flag for flag, value in (("--config", args.config), ("--roi", args.roi), ("--prompt", args.prompt),
                                      ("--seed", args.seed), ("--set", not_hooks), ("--force", args.force),
-                                     ("--image", args.image), ("--category", args.category))
+                                     ("--image", args.image), ("--category", args.category), ("--up", args.up))
             if value
         ]  # fmt: skip
         if conflicting:
@@ -132,13 +137,15 @@ def run_edit_command(args: argparse.Namespace) -> int:
         overrides = list(args.overrides)
         if args.image or args.category:
             overrides += _image_prompt(args, quiet)
+        scene = prepare_edit_scene(args.scene, args.config, overrides, args.up)  # up axis, cameras (edit/up_axis.py)
         config = load_edit_config(
-            args.config, overrides, roi=args.roi, prompt=args.prompt, seed=args.seed, iterations=args.iterations
-        )
+            args.config, overrides + scene.overrides, roi=args.roi, prompt=args.prompt, seed=args.seed,
+            iterations=args.iterations,
+        )  # fmt: skip
         try:
             result = run_edit(
-                args.scene, config, out_dir=args.out, progress=not quiet, force=args.force,
-                pipeline_label=args.config,
+                scene.gaussians, config, out_dir=args.out, progress=not quiet, force=args.force,
+                pipeline_label=args.config, scene_path=scene.file,
             )  # fmt: skip
         except EditInterrupted as exc:
             return _interrupted("edit", exc)
@@ -203,7 +210,7 @@ def demo_config(iterations: int, seed: int, prompt: str, roi: str):
 
 def run_demo_command(args: argparse.Namespace) -> int:
     from gaussedit.edit import EditEngine, EditInterrupted, check_out_dir
-    from gaussedit.edit.engine import clean_out_dir
+    from gaussedit.edit.run_folder import clean_out_dir
     from gaussedit.io import save_scene
     from gaussedit.scene.procedural import cube_on_ground
 

@@ -7,7 +7,14 @@
 See ``docs/editing.md``.
 """
 
-from gaussedit.edit.checkpoint import CheckpointError, latest_checkpoint, list_checkpoints, load_checkpoint
+from gaussedit.edit.checkpoint import (
+    CheckpointError,
+    DamagedCheckpoint,
+    latest_checkpoint,
+    list_checkpoints,
+    load_checkpoint,
+    resume_checkpoint,
+)
 from gaussedit.edit.config import (
     DensifyConfig,
     EditConfig,
@@ -43,6 +50,7 @@ __all__ = [
     "ROI",
     "AxisAlignedBox",
     "CheckpointError",
+    "DamagedCheckpoint",
     "DensifyConfig",
     "EditConfig",
     "EditEngine",
@@ -71,6 +79,7 @@ __all__ = [
     "latest_checkpoint",
     "list_checkpoints",
     "load_checkpoint",
+    "resume_checkpoint",
     "load_edit_config",
     "object_from_prompt",
     "parse_roi",

@@ -351,7 +351,7 @@ def _set_aside(path: Path) -> Path | None:
 def _is_run_output(name: str) -> bool:
     """Whether gaussedit writes a file of this name into a run folder (the engine's outputs, the mesh export with an
     OBJ's sidecars, and ``gaussedit demo``'s ``input.ply``)."""
-    from gaussedit.edit.engine import OUTPUT_FILES
+    from gaussedit.edit.run_folder import OUTPUT_FILES
     from gaussedit.edit.export import MESH_FILE
 
     stem, _, suffix = name.partition(".")

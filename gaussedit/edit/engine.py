@@ -50,10 +50,12 @@ from gaussedit.edit.export import prepare_mesh, write_mesh
 from gaussedit.edit.failures import stop_run
 from gaussedit.edit.initialize import initialize_edit
 from gaussedit.edit.numerics import NumericalGuard
+from gaussedit.edit.preview import log_up_axis, output_names, preview_cameras, up_axis_report, write_turntable
 from gaussedit.edit.progress import LoopProgress
 from gaussedit.edit.prompting import build_prompts
 from gaussedit.edit.report import REPORT_VERSION, software_versions, write_json
 from gaussedit.edit.roi import ROI, parse_roi, roi_from_mapping, split_scene
+from gaussedit.edit.run_folder import AFTER_FILE, BEFORE_FILE, REPORT_FILE, SCENE_FILE, check_out_dir, clean_out_dir
 from gaussedit.edit.schedule import STREAM_INIT, iteration_generator, make_generator, plan_step
 from gaussedit.edit.views import check_view_setup, sampler_up_axis, step_views
 from gaussedit.errors import ConfigError, GaussEditError, PluginError
@@ -64,11 +66,6 @@ from gaussedit.scene.gaussians import TENSOR_FIELDS, Gaussians
 
 logger = logging.getLogger(__name__)
 
-SCENE_FILE = "edited.ply"
-BEFORE_FILE = "before.png"
-AFTER_FILE = "after.png"
-REPORT_FILE = "report.json"
-OUTPUT_FILES = (SCENE_FILE, BEFORE_FILE, AFTER_FILE, REPORT_FILE)
 
 LR_KEYS = {
     "means": "means",
@@ -620,6 +617,7 @@ class EditEngine:
     def _run(self) -> EditResult:
         cfg = self.config.edit
         hooks = self.hooks
+        log_up_axis(self)  # the up axis and where it came from (a warning when an estimate is unsure)
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             ckpt.remove_stale_temporaries(self.out_dir)  # left by a killed write (--force, --resume)
@@ -658,19 +656,8 @@ class EditEngine:
 
     # ------------------------------------------------------------------ outputs
     def preview_cameras(self) -> Cameras:
-        from gaussedit.cameras.orbit import orbit_views
-
-        p = self.config.edit.preview
-        return orbit_views(
-            p.views,
-            center=self.roi.center.to(self.dtype),
-            radius=p.radius_factor * self.roi.radius_scale,
-            elevation_deg=p.elevation_deg,
-            fov_deg=p.fov_deg,
-            width=p.width,
-            height=p.height,
-            up_axis=self.up_axis,
-        )
+        """The before/after views: the scene's cameras that see the ROI, else an orbit (gaussedit.edit.preview)."""
+        return preview_cameras(self)
 
     @torch.no_grad()
     def render_views(self, scene: Gaussians, cameras: Cameras, *, chunk: int = 4) -> tuple[Tensor, Tensor]:
@@ -742,7 +729,8 @@ class EditEngine:
             "iterations_per_second": round(done / loop, 4) if loop > 0 else None,
             "loss_curve": self.loss_curve,
             "evaluation": evaluation,
-            "outputs": {"scene": SCENE_FILE, "before": BEFORE_FILE, "after": AFTER_FILE} if self.out_dir else {},
+            "outputs": output_names(self, SCENE_FILE, BEFORE_FILE, AFTER_FILE),
+            "up_axis": up_axis_report(self),
             "config": config_to_dict(cfg),
         }
 
@@ -761,6 +749,7 @@ class EditEngine:
             for name, g in ((BEFORE_FILE, self.input_scene), (AFTER_FILE, final)):
                 images, _ = self.render_views(g, cams)
                 save_png(image_grid(images, columns=columns), self.out_dir / name)
+            write_turntable(self, final)  # turntable.mp4: input | edited (edit.preview.turntable)
         self.timer.seconds["outputs"] += time.perf_counter() - t0
         t0 = time.perf_counter()
         evaluation = self._evaluate()
@@ -774,36 +763,6 @@ class EditEngine:
 
 
 # ---------------------------------------------------------------------------------------------- entry points
-def check_out_dir(out_dir: Path, *, force: bool = False, resuming: bool = False) -> None:
-    """Refuse to write into a folder that holds anything, unless ``force`` (or it is the run being resumed).
-
-    Raises:
-        GaussEditError: the folder exists and is not empty, or is a file.
-    """
-    out_dir = Path(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise GaussEditError(f"--out {str(out_dir)!r} is a file; pass a folder")
-    if resuming or not out_dir.exists() or not any(out_dir.iterdir()):
-        return
-    if not force:
-        raise GaussEditError(
-            f"--out {str(out_dir)!r} is not empty; choose a new folder, pass --force to overwrite it, or "
-            f"--resume {out_dir} to continue a run there"
-        )
-
-
-def clean_out_dir(out_dir: Path) -> None:
-    """Remove earlier gaussedit outputs and checkpoints from a folder (``--force``; other files stay), so a
-    later ``--resume`` cannot pick up a stale checkpoint."""
-    out_dir = Path(out_dir)
-    if not out_dir.is_dir():
-        return
-    for name in OUTPUT_FILES:
-        (out_dir / name).unlink(missing_ok=True)
-    for old in ckpt.list_checkpoints(out_dir):
-        old.unlink()
-
-
 def run_edit(
     scene: Gaussians | str | Path | None,
     config: EditPipelineConfig | str | Path | None,
