@@ -17,10 +17,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         "convert",
         help="convert a scene between formats",
         description="Convert a scene. Input: INRIA .ply (binary or ASCII), SuperSplat .compressed.ply, "
-        ".splat. Output by suffix: .ply (INRIA layout) or .splat. The output is written atomically.",
+        ".splat, Niantic .spz (v2-v4), PlayCanvas .sog (or its meta.json). Output by suffix: .ply (INRIA layout), "
+        ".splat or .spz (version 3). The output is written atomically.",
     )
     p.add_argument("input", help="scene to read")
-    p.add_argument("output", help="file to write (.ply or .splat)")
+    p.add_argument("output", help="file to write (.ply, .splat or .spz)")
     p.add_argument("--force", action="store_true", help="overwrite OUTPUT if it exists")
     p.set_defaults(func=run)
 

@@ -76,8 +76,8 @@ def _register_demo(sub: argparse._SubParsersAction) -> None:
         help="edit the built-in demo scene (a cube on a ground plane -> 'a red sphere') with mock guidance",
         description="Build a procedural scene (a cube on a checkerboard ground plane), edit the cube into "
         f"'{DEMO_PROMPT}' with the built-in 'mock' pipeline (CPU renderer, mock guidance, no downloads), and write "
-        "input.ply, edited.ply, before.png, after.png, turntable.mp4, report.json and checkpoints/ to --out. It runs all three "
-        f"stages: initialization, the SDS loop, then {DEMO_REFINE} texture-refinement steps (see docs/refine.md).",
+        "input.ply, edited.ply, before.png, after.png, turntable.mp4, report.json and checkpoints/ to --out. It runs "
+        f"all three stages: initialization, the SDS loop, then {DEMO_REFINE} texture-refinement steps (see docs/refine.md).",
     )
     p.add_argument("--out", "-o", default=DEMO_OUT, metavar="DIR", help=f"output folder (default {DEMO_OUT})")
     p.add_argument(
@@ -185,9 +185,8 @@ def _log_done(result) -> None:
     if result.out_dir is None:
         return
     out = result.out_dir
-    logger.info(
-        "wrote %s, %s, %s and %s", out / "edited.ply", out / "before.png", out / "after.png", out / "report.json"
-    )
+    names = [n for n in ("edited.ply", "before.png", "after.png", "turntable.mp4") if (out / n).is_file()]
+    logger.info("wrote %s and %s", ", ".join(str(out / n) for n in names), out / "report.json")
 
 
 def demo_config(iterations: int, seed: int, prompt: str, roi: str):

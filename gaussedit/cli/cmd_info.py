@@ -7,6 +7,7 @@ import json
 import sys
 
 from gaussedit.io import load_scene
+from gaussedit.io.scene_source import resolve_scene_source, source_rows, source_summary
 from gaussedit.scene.stats import scene_summary
 
 
@@ -15,9 +16,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "info",
         help="summarise a scene file",
         description="Print a scene's Gaussian count, SH degree, bounding box and opacity/scale statistics. "
-        "Reads INRIA .ply, SuperSplat compressed .ply and antimatter15 .splat.",
+        "Reads INRIA .ply, SuperSplat compressed .ply, antimatter15 .splat, Niantic .spz and PlayCanvas .sog "
+        "(or its meta.json), or a 3DGS training-output folder (its newest point_cloud/iteration_N). Also prints the "
+        "up axis (from the cameras that came with the scene, else estimated from the scene) with its confidence.",
     )
-    p.add_argument("scene", help="scene file (.ply, .compressed.ply, .splat)")
+    p.add_argument("scene", help="scene file (.ply, .compressed.ply, .splat, .spz, .sog, meta.json) or training-output "
+                   "folder")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.set_defaults(func=run)
 
@@ -27,7 +31,9 @@ def _fmt(values: list[float]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    summary = {"file": args.scene, **scene_summary(load_scene(args.scene))}
+    source = resolve_scene_source(args.scene)  # a training-output folder -> its newest point_cloud.ply
+    gaussians = load_scene(source.file)
+    summary = {"file": args.scene, **scene_summary(gaussians), **source_summary(source, gaussians)}
     if args.json:
         json.dump(summary, sys.stdout, indent=2)
         sys.stdout.write("\n")
@@ -40,6 +46,8 @@ def run(args: argparse.Namespace) -> int:
     table.add_column("value")
     table.add_row("Gaussians", f"{summary['count']:,}")
     table.add_row("SH degree", str(summary["sh_degree"]))
+    for label, value in source_rows(summary):  # up axis (source, confidence), training output, cameras
+        table.add_row(label, value)
     if summary["extras"]:
         table.add_row("extra properties", ", ".join(summary["extras"]))
     if summary["count"]:

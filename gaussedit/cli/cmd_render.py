@@ -1,4 +1,5 @@
-"""``gaussedit render SCENE --out DIR``: PNG views from an orbit or a cameras file."""
+"""``gaussedit render SCENE --out DIR | --turntable FILE``: PNG views from an orbit or a cameras file, and/or a
+turntable video (``.mp4`` or ``.gif``) orbiting the scene about its up axis."""
 
 from __future__ import annotations
 
@@ -13,29 +14,45 @@ from gaussedit.errors import GaussEditError
 
 logger = logging.getLogger(__name__)
 
+LOW_CONFIDENCE = 0.3
+"""Below this an estimated up axis is logged as a warning that suggests ``--up``."""
+
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from gaussedit.scene.up_axis import UP_CHOICES
+
     p = sub.add_parser(
         "render",
-        help="render PNG views of a scene",
-        description="Render a scene to PNG files, from an orbit around the scene (default) or from a cameras "
-        "file (NeRF transforms.json, or a COLMAP sparse model folder). Uses the 'cpu' renderer unless "
-        "--renderer names another installed one (see 'gaussedit plugins').",
+        help="render PNG views or a turntable video of a scene",
+        description="Render a scene to PNG files (--out), from an orbit around the scene (default) or from a cameras "
+        "file (NeRF transforms.json, INRIA cameras.json, a 3DGS training-output folder, or a COLMAP sparse model "
+        "folder), and/or to a turntable video (--turntable out.mp4 or out.gif: --frames views on the orbit, "
+        "--fps). Orbits turn about the scene's up axis: --up, else the cameras that came with the scene (or "
+        "--cameras), else an estimate from the scene (see 'gaussedit info'). SCENE is a scene file or a 3DGS "
+        "training-output folder (its newest point_cloud/iteration_N). Uses the 'cpu' renderer unless --renderer "
+        "names another installed one (see 'gaussedit plugins').",
     )
-    p.add_argument("scene", help="scene file (.ply, .compressed.ply, .splat)")
-    p.add_argument("--out", required=True, help="output folder for view_000.png, ...")
-    p.add_argument("--cameras", help="transforms.json or COLMAP model folder instead of an orbit")
+    p.add_argument("scene", help="scene file (.ply, .compressed.ply, .splat, .spz, .sog) or training-output folder")
+    p.add_argument("--out", help="output folder for view_000.png, ... (needed unless --turntable is given)")
+    p.add_argument("--turntable", metavar="FILE", help="also (or only) write a turntable video, .mp4 or .gif")
+    p.add_argument("--cameras", help="transforms.json, cameras.json, training-output or COLMAP model folder instead "
+                   "of an orbit (for --out; also gives the up axis)")  # fmt: skip
     p.add_argument("--renderer", default="cpu", help="renderer entry-point name (default: cpu)")
     p.add_argument("--views", type=int, default=8, help="orbit: number of views (default 8)")
-    p.add_argument("--size", type=int, default=256, help="orbit: image width and height in pixels (default 256)")
+    p.add_argument("--size", type=int, default=256, help="orbit and turntable: image width and height in pixels "
+                   "(default 256)")  # fmt: skip
     p.add_argument("--elevation", type=finite_float, default=20.0, help="orbit: elevation in degrees (default 20)")
     p.add_argument("--fov", type=finite_float, default=50.0, help="orbit: horizontal field of view in degrees")
     p.add_argument("--radius", type=finite_float, help="orbit: camera distance (default: from the scene's extent)")
-    p.add_argument("--up", default="+z", choices=["+z", "-z", "+y", "-y", "+x", "-x"], help="orbit: world up axis (default +z)")
+    p.add_argument("--up", default="auto", choices=UP_CHOICES,
+                   help="orbit: world up axis (default auto: from the cameras, else estimated from the scene)")
+    p.add_argument("--frames", type=int, default=36, help="turntable: frames in one turn (default 36)")
+    p.add_argument("--fps", type=finite_float, default=12.0, help="turntable: frames per second (default 12)")
     p.add_argument(
         "--background", default="0,0,0", help="background colour as R,G,B in [0, 1] (default 0,0,0)"
     )
-    p.add_argument("--force", action="store_true", help="write into OUT even if it already holds PNG files")
+    p.add_argument("--force", action="store_true", help="write into OUT even if it already holds PNG files, and "
+                   "replace an existing --turntable file")  # fmt: skip
     p.set_defaults(func=run)
 
 
@@ -49,15 +66,40 @@ def _parse_rgb(text: str) -> torch.Tensor:
     return torch.tensor(rgb)
 
 
+def _check_turntable(args: argparse.Namespace) -> Path | None:
+    """The turntable path, checked before anything is rendered (suffix, folder, overwrite, frames, fps)."""
+    from gaussedit.io.video import video_suffix
+
+    if args.turntable is None:
+        return None
+    path = Path(args.turntable)
+    video_suffix(path, "--turntable")
+    if args.frames < 1:
+        raise GaussEditError(f"--frames {args.frames}: a turntable needs at least 1 frame")
+    if not args.fps > 0:
+        raise GaussEditError(f"--fps {args.fps:g}: expected a positive frame rate")
+    if path.is_dir():
+        raise GaussEditError(f"--turntable {str(path)!r} is a folder; give a file name ending in .mp4 or .gif")
+    if not (path.parent if str(path.parent) else Path(".")).is_dir():
+        raise GaussEditError(f"--turntable {str(path)!r}: folder {str(path.parent)!r} does not exist; create it first")
+    if path.exists() and not args.force:
+        raise GaussEditError(f"--turntable {str(path)!r} already exists; pass --force to replace it")
+    return path
+
+
 def run(args: argparse.Namespace) -> int:
-    from gaussedit.cameras import load_cameras, orbit_views
+    from gaussedit.cameras import load_camera_views, load_cameras, orbit_views
     from gaussedit.io import load_scene
     from gaussedit.io.images import save_png
+    from gaussedit.io.scene_source import detect_scene_up, resolve_scene_source
+    from gaussedit.io.video import write_video
     from gaussedit.registry import Registry
     from gaussedit.render import render_gaussians
     from gaussedit.render.budget import check_image_size
     from gaussedit.scene.stats import robust_bounds
 
+    if args.out is None and args.turntable is None:
+        raise GaussEditError("nothing to write: pass --out DIR for PNG views and/or --turntable FILE.mp4|.gif")
     if args.views < 1 or args.size < 8:
         raise GaussEditError("--views must be at least 1 and --size at least 8")
     check_image_size(args.size, args.size, what="--size", fix="choose a smaller --size")
@@ -68,36 +110,46 @@ def run(args: argparse.Namespace) -> int:
     if args.radius is not None and args.radius <= 0:
         raise GaussEditError(f"--radius {args.radius:g}: expected a positive distance")
     background = _parse_rgb(args.background)
-    out = Path(args.out)
-    if out.exists() and any(out.glob("view_*.png")) and not args.force:
+    out = Path(args.out) if args.out is not None else None
+    if out is not None and out.exists() and any(out.glob("view_*.png")) and not args.force:
         raise GaussEditError(f"{str(out)!r} already holds rendered views; pass --force or choose another --out")
+    turntable = _check_turntable(args)
     renderer = Registry().create("renderer", args.renderer)
-    scene = load_scene(args.scene)
+    source = resolve_scene_source(args.scene)
+    scene = load_scene(source.file)
     if len(scene) == 0:
         raise GaussEditError(f"{args.scene}: the scene has no Gaussians to render")
-    if args.cameras:
-        cameras = load_cameras(args.cameras)
-    else:
-        center, extent = robust_bounds(scene)
-        radius = args.radius if args.radius is not None else float(extent.norm()) * 1.1
-        cameras = orbit_views(
-            args.views,
-            center=center,
-            radius=radius,
-            elevation_deg=args.elevation,
-            fov_deg=args.fov,
-            width=args.size,
-            height=args.size,
-            up_axis=args.up,
-        )
-    images = []
-    with torch.no_grad():
-        for i in range(len(cameras)):  # one camera at a time bounds memory on large scenes
-            cam = cameras[i]
-            renders, _, _ = render_gaussians(renderer, scene, cam, backgrounds=background[None].to(scene.dtype))
-            images.append(renders[0, ..., :3].clamp(0, 1))
-    out.mkdir(parents=True, exist_ok=True)
-    for i, image in enumerate(images):
-        save_png(image, out / f"view_{i:03d}.png")
-    logger.info("wrote %d views to %s", len(images), out)
+    cameras = load_cameras(args.cameras) if args.cameras and out is not None else None
+    given = torch.stack([v.viewmat for v in load_camera_views(args.cameras)]) if args.cameras else None
+    up = detect_scene_up(source, scene, override=args.up, cameras=given,
+                         cameras_label=f"--cameras {args.cameras}" if args.cameras else None)  # fmt: skip
+    needs_up = turntable is not None or cameras is None
+    if needs_up:
+        log = logger.warning if up.source in ("scene", "default") and up.confidence < LOW_CONFIDENCE else logger.info
+        log("up axis %s%s", up.describe(), "; pass --up to choose another" if log == logger.warning else "")
+    center, extent = robust_bounds(scene)
+    radius = args.radius if args.radius is not None else float(extent.norm()) * 1.1
+
+    def orbit(n: int):
+        return orbit_views(n, center=center, radius=radius, elevation_deg=args.elevation, fov_deg=args.fov,
+                           width=args.size, height=args.size, up_axis=up.axis)  # fmt: skip
+
+    def render_all(cams) -> list[torch.Tensor]:
+        images = []
+        with torch.no_grad():
+            for i in range(len(cams)):  # one camera at a time bounds memory on large scenes
+                renders, _, _ = render_gaussians(renderer, scene, cams[i], backgrounds=background[None].to(scene.dtype))
+                images.append(renders[0, ..., :3].clamp(0, 1))
+        return images
+
+    if out is not None:
+        images = render_all(cameras if cameras is not None else orbit(args.views))
+        out.mkdir(parents=True, exist_ok=True)
+        for i, image in enumerate(images):
+            save_png(image, out / f"view_{i:03d}.png")
+        logger.info("wrote %d views to %s", len(images), out)
+    if turntable is not None:
+        frames = torch.stack(render_all(orbit(args.frames)))
+        write_video(frames, turntable, fps=args.fps)
+        logger.info("wrote %s: %d frames of %dx%d at %g fps", turntable, args.frames, args.size, args.size, args.fps)
     return 0

@@ -44,6 +44,7 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     from gaussedit.cli import (
+        cmd_batch,
         cmd_concept,
         cmd_convert,
         cmd_edit,
@@ -53,6 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
         cmd_pipelines,
         cmd_plugins,
         cmd_render,
+        cmd_ui,
     )
 
     parser = _Parser(
@@ -65,7 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     for module in (cmd_edit, cmd_concept, cmd_info, cmd_convert, cmd_render, cmd_export_mesh, cmd_eval, cmd_plugins,
-                   cmd_pipelines):
+                   cmd_pipelines, cmd_ui, cmd_batch):
         module.register(sub)
     return parser
 
@@ -104,7 +106,9 @@ def plugin_logger_names() -> list[str]:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``gaussedit`` script; returns the process exit code."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    from gaussedit.cli.args import join_signed_axis_values
+
+    args = parser.parse_args(join_signed_axis_values(list(sys.argv[1:] if argv is None else argv)))  # --up -y
     _configure_logging(args.debug, args.quiet)
     try:
         return int(args.func(args) or 0)

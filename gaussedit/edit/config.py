@@ -22,6 +22,8 @@ Top-level keys of a pipeline file and the dataclass that validates each (all str
     [edit]          ...                         # EditConfig (+ [edit.lr], [edit.timesteps], [edit.regularizer],
                                                 #   [edit.views], [edit.preview], [edit.densify])
     [evaluation]    ...                         # EvaluationConfig
+    [scene]         ...                         # SceneConfig (set by `gaussedit edit`: the scene's cameras, and
+                                                #   where view_sampler.up_axis came from)
 
 :func:`load_edit_config` reads a file or built-in pipeline, applies ``--set`` overrides and the CLI's
 ``--roi/--prompt/--seed/--iterations`` flags, validates, and checks the value ranges (:func:`check_edit_config`).
@@ -151,15 +153,22 @@ class ViewConfig:
 
 @dataclass
 class PreviewConfig:
-    """``before.png``/``after.png``: a grid of ``views`` renders of the whole scene on an orbit around the ROI.
+    """``before.png``/``after.png``: a grid of ``views`` renders of the whole scene on an orbit around the ROI (about
+    the view sampler's up axis), or from the scene's own cameras; and ``turntable.mp4``, before | after side by side
+    on the same orbit (:mod:`gaussedit.edit.preview`).
 
     Attributes:
         views: number of views (evenly spaced azimuths, the first on the ROI's +x side).
-        width, height: pixels per view.
+        width, height: pixels per view (with scene cameras: ``width``, and the height that keeps their aspect).
         elevation_deg: camera elevation above the ROI centre.
         fov_deg: horizontal field of view.
         radius_factor: camera distance = factor x ROI radius scale.
         columns: views per grid row.
+        cameras: ``"auto"``: ``views`` evenly chosen cameras of ``scene.cameras`` (those that see the ROI centre,
+            in azimuth order) when there are any, else the orbit; ``"orbit"``: always the orbit.
+        turntable: write ``turntable.mp4`` (needs the imageio-ffmpeg package).
+        turntable_frames: frames of one turn.
+        turntable_fps: its frame rate.
     """
 
     __pydantic_config__ = _FORBID_EXTRA
@@ -171,6 +180,32 @@ class PreviewConfig:
     fov_deg: float = 50.0
     radius_factor: float = 3.2
     columns: int = 4
+    cameras: Literal["auto", "orbit"] = "auto"
+    turntable: bool = True
+    turntable_frames: int = 24
+    turntable_fps: float = 12.0
+
+
+@dataclass
+class SceneConfig:
+    """What the command line found out about the input scene (``gaussedit edit``; :mod:`gaussedit.edit.up_axis`).
+
+    Attributes:
+        cameras: the cameras file or folder that came with the scene (a 3DGS training output's ``cameras.json``,
+            a ``transforms.json`` or COLMAP model beside it); ``""``: none. ``edit.preview.cameras = "auto"``
+            previews from them.
+        up_source: where ``view_sampler.up_axis`` came from: ``"cameras"``, ``"scene"`` (estimated), ``"default"``,
+            ``"user"`` (``--up``, ``--set`` or the pipeline file); ``""``: not recorded (the Python API).
+        up_confidence: the estimate's confidence in [0, 1], or None.
+        up_detail: one clause on how it was found.
+    """
+
+    __pydantic_config__ = _FORBID_EXTRA
+
+    cameras: str = ""
+    up_source: Literal["", "cameras", "scene", "default", "user"] = ""
+    up_confidence: float | None = None
+    up_detail: str = ""
 
 
 @dataclass
@@ -219,7 +254,7 @@ class EditConfig:
         checkpoint_every: write a checkpoint every K iterations (0: only at the end and on Ctrl-C).
         keep_checkpoints: how many of the newest checkpoints to keep.
         log_every: log a line every N iterations when no progress bar is shown.
-        preview: the before/after preview grids.
+        preview: the before/after preview grids and the turntable.
         densify: optional densify/prune of G_e.
     """
 
@@ -409,6 +444,7 @@ class EditPipelineConfig:
     evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
     refine: RefineConfig = field(default_factory=RefineConfig)
     export: ExportConfig = field(default_factory=ExportConfig)
+    scene: SceneConfig = field(default_factory=SceneConfig)
     hooks: dict[str, dict[str, Any]] = field(default_factory=dict)
     """``[hooks.NAME]`` per hook plugin: ``enabled = false`` turns it off for the run; other keys are its
     parameters (checked against the plugin's CONFIG when the engine starts; see docs/hooks.md)."""
@@ -550,6 +586,14 @@ def check_edit_config(config: EditPipelineConfig, label: str = "pipeline") -> No
     p = e.preview
     if p.views < 1 or p.width < 8 or p.height < 8 or p.columns < 1:
         _fail(label, "edit.preview", "needs at least 1 view, 1 column and 8x8 pixels")
+    if p.turntable and (p.turntable_frames < 1 or not p.turntable_fps > 0):
+        _fail(label, "edit.preview", "turntable_frames must be at least 1 and turntable_fps positive")
+    if p.turntable and not _has_ffmpeg():
+        _fail(label, "edit.preview.turntable", "turntable.mp4 needs the imageio-ffmpeg package (pip install "
+              "imageio-ffmpeg); or set edit.preview.turntable=false")  # fmt: skip
+    sc = config.scene
+    if sc.up_confidence is not None and not 0.0 <= sc.up_confidence <= 1.0:
+        _fail(label, "scene.up_confidence", f"is a confidence in [0, 1], got {sc.up_confidence}")
     d = e.densify
     if d.enabled and (d.every < 1 or d.max_gaussians < 1):
         _fail(label, "edit.densify", "every and max_gaussians must be at least 1")
@@ -575,6 +619,12 @@ def check_edit_config(config: EditPipelineConfig, label: str = "pipeline") -> No
         check_device(config.device)
     except ConfigError as exc:
         raise ConfigError(f"{label}: {exc}") from None
+
+
+def _has_ffmpeg() -> bool:
+    from gaussedit.io.video import has_ffmpeg
+
+    return has_ffmpeg()
 
 
 def _check_image_memory(config: EditPipelineConfig, label: str) -> None:

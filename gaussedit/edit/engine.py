@@ -795,6 +795,7 @@ def run_edit(
         EditInterrupted: on Ctrl-C, after writing a checkpoint.
     """
     from gaussedit.io import load_scene
+    from gaussedit.io.training_output import resolve_scene_file
 
     data = None
     run_dir = None
@@ -819,7 +820,7 @@ def run_edit(
         pipeline_label = pipeline_label or str(config)
         config = load_edit_config(config)
     if isinstance(scene, (str, Path)):
-        scene_path = scene
+        scene_path = resolve_scene_file(scene)  # a training-output folder: its point_cloud.ply (--resume)
         scene = load_scene(scene, device=config.device)
     if out_dir is not None:
         in_place = run_dir is not None and Path(out_dir).resolve() == run_dir.resolve()

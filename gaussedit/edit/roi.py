@@ -354,6 +354,20 @@ def parse_roi(spec: str) -> ROI:
         raise ConfigError(f"ROI {spec!r}: {reason}; expected {form}") from None
 
 
+def format_roi_spec(roi: ROI, digits: int = 6) -> str:
+    """A short spec string of ``roi``: each number with at most ``digits`` significant digits (``-0`` -> ``0``).
+
+    Unlike :meth:`ROI.to_spec` (exact, for round trips) this is for people to read and copy; parse it back with
+    :func:`parse_roi` for the ROI it names (which may differ from ``roi`` in the last digits).
+    """
+    kind, _, body = roi.to_spec().partition(":")
+    numbers = []
+    for part in body.split(","):
+        text = f"{float(part):.{digits}g}"
+        numbers.append("0" if float(text) == 0 else text)
+    return f"{kind}:{','.join(numbers)}"
+
+
 _MAPPING_KEYS = {
     "box": ("min", "max"),
     "sphere": ("center", "radius"),

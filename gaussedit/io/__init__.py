@@ -1,10 +1,11 @@
-"""Scene file I/O: INRIA ``.ply``, SuperSplat compressed ``.ply`` (read) and antimatter15 ``.splat``.
+"""Scene file I/O: INRIA ``.ply``, SuperSplat compressed ``.ply`` (read), antimatter15 ``.splat``, Niantic ``.spz``
+and PlayCanvas SOG (``.sog`` / ``meta.json``, read).
 
 >>> g = load_scene("scene.ply")                  # doctest: +SKIP
 >>> save_scene(g, "edited.splat")                # doctest: +SKIP
 
 Format names: ``"ply"`` (INRIA 3DGS), ``"compressed_ply"`` (PlayCanvas SuperSplat), ``"splat"``
-(antimatter15). A ``.ply`` file is told apart from a compressed one by its header (a ``chunk`` element), not by
+(antimatter15), ``"spz"`` (Niantic, versions 2-4 read, 3 written) and ``"sog"`` (PlayCanvas SOG version 2). A ``.ply`` file is told apart from a compressed one by its header (a ``chunk`` element), not by
 its name. Every user-caused failure raises :class:`~gaussedit.errors.SceneFormatError` (bad file) or
 :class:`~gaussedit.errors.SceneValidationError` (NaN/inf, bad shapes) with a one-line message that starts with
 the file name. Writes are atomic (:func:`gaussedit.io.atomic.atomic_write`). See ``docs/formats.md``.
@@ -18,37 +19,67 @@ from pathlib import Path
 import torch
 
 from gaussedit.errors import SceneFormatError, SceneValidationError
-from gaussedit.io import compressed_ply, ply, splat
-from gaussedit.io._common import PathLike, check_input_file, format_error, one_line, read_header_lines
+from gaussedit.io import compressed_ply, ply, sog, splat, spz, training_output
+from gaussedit.io._common import (
+    PathLike,
+    check_input_file,
+    check_writable,
+    format_error,
+    one_line,
+    read_header_lines,
+)
 from gaussedit.io.atomic import atomic_write
 from gaussedit.scene.gaussians import Gaussians
 
-SUPPORTED_READ = ("ply", "compressed_ply", "splat")
+SUPPORTED_READ = ("ply", "compressed_ply", "splat", "spz", "sog")
 """Formats :func:`load_scene` reads."""
 
-SUPPORTED_WRITE = ("ply", "splat")
+SUPPORTED_WRITE = ("ply", "splat", "spz")
 """Formats :func:`save_scene` writes."""
 
-_READERS = {"ply": ply.read_ply, "compressed_ply": compressed_ply.read_compressed_ply, "splat": splat.read_splat}
-_WRITERS = {"ply": ply.write_ply, "splat": splat.write_splat}
+_READERS = {
+    "ply": ply.read_ply,
+    "compressed_ply": compressed_ply.read_compressed_ply,
+    "splat": splat.read_splat,
+    "spz": spz.read_spz,
+    "sog": sog.read_sog,
+}
+_WRITERS = {"ply": ply.write_ply, "splat": splat.write_splat, "spz": spz.write_spz}
 
 
 def detect_format(path: PathLike) -> str:
-    """The format of an existing scene file: "ply", "compressed_ply" or "splat".
+    """The format of an existing scene: "ply", "compressed_ply", "splat", "spz" or "sog".
 
     ``.splat`` (no magic number) is recognised by its suffix; a file starting with ``ply`` is a compressed PLY
-    when its header declares a ``chunk`` element, else an INRIA PLY (whatever its suffix).
+    when its header declares a ``chunk`` element, else an INRIA PLY (whatever its suffix). ``.spz`` and ``.sog``
+    go by suffix too, and by content otherwise (an ``NGSP`` header, or a gzip stream starting with one; a zip
+    archive holding ``meta.json``). An unbundled SOG is named by its ``meta.json`` or by the folder holding it.
 
     Raises:
-        SceneFormatError: missing/empty file, or neither a PLY header nor a ``.splat`` suffix.
+        SceneFormatError: missing/empty file, or none of the formats above.
     """
-    check_input_file(path, "a scene file (.ply or .splat)")
     p = Path(path)
-    if p.suffix.lower() == ".splat":
+    if p.is_dir() and sog.is_sog_path(p):
+        return "sog"
+    if p.is_dir():  # a 3DGS training-output folder: its newest point_cloud.ply (else a one-line error)
+        return detect_format(training_output.resolve_scene_file(p))
+    check_input_file(path, "a scene file (.ply, .splat, .spz, .sog or meta.json)")
+    suffix = p.suffix.lower()
+    if suffix == ".splat":
         return "splat"
+    if suffix == ".spz":
+        return "spz"
+    if sog.is_sog_path(p):
+        return "sog"
     lines = read_header_lines(p) if p.suffix.lower() == ".ply" or _starts_with_ply(p) else None
     if lines is None:
-        raise format_error(path, "unknown scene format; expected a .ply (INRIA or compressed) or .splat file")
+        if spz.looks_like_spz(p):
+            return "spz"
+        if sog.looks_like_sog_bundle(p):
+            return "sog"
+        raise format_error(
+            path, "unknown scene format; expected a .ply (INRIA or compressed), .splat, .spz, .sog or SOG meta.json"
+        )
     return "compressed_ply" if any(line.split()[:2] == ["element", "chunk"] for line in lines) else "ply"
 
 
@@ -70,7 +101,8 @@ def load_scene(
     """Read a scene file of any supported format (see :func:`detect_format`).
 
     Args:
-        path: the file.
+        path: the file, or a 3DGS training-output folder (its newest ``point_cloud/iteration_N/point_cloud.ply``,
+            :mod:`gaussedit.io.training_output`).
         device, dtype: where the tensors go and their floating dtype.
         validate: check shapes and finiteness (:meth:`Gaussians.validate`); pass False to load files with
             NaN/inf values as they are.
@@ -79,6 +111,7 @@ def load_scene(
         SceneFormatError: the file is missing, malformed, truncated, or of an unsupported layout.
         SceneValidationError: ``validate`` and the scene has non-finite values (message starts with the path).
     """
+    path = training_output.resolve_scene_file(path)  # a training-output folder -> its newest point_cloud.ply
     g = _READERS[detect_format(path)](path, device=device, dtype=dtype)
     if validate:
         try:
@@ -89,14 +122,15 @@ def load_scene(
 
 
 def save_scene(gaussians: Gaussians, path: PathLike, *, format: str | None = None) -> None:  # noqa: A002
-    """Write a scene atomically; the format comes from ``format`` or else the suffix (``.ply``, ``.splat``).
+    """Write a scene atomically; the format comes from ``format`` or else the suffix (``.ply``, ``.splat``, ``.spz``).
 
     Writing SuperSplat compressed PLY is not supported: a ``*.compressed.ply`` name needs ``format="ply"``
     (which writes an INRIA PLY under that name).
 
     Raises:
         SceneFormatError: unknown/unsupported format, or the folder does not exist / is not writable.
-        SceneValidationError: the scene is inconsistent (and, for ``.splat``, non-finite).
+        SceneValidationError: the scene is inconsistent, or has NaN/inf in a field or a floating extra (checked
+            here for every format, before any file is created).
     """
     fmt = format if format is not None else _format_from_suffix(path)
     if fmt not in SUPPORTED_WRITE:
@@ -104,6 +138,7 @@ def save_scene(gaussians: Gaussians, path: PathLike, *, format: str | None = Non
     folder = Path(path).parent
     if not folder.is_dir():
         raise format_error(path, f"cannot write: folder {os.fspath(folder)} does not exist")
+    check_writable(gaussians, path, f".{fmt}")
     try:
         _WRITERS[fmt](gaussians, path)
     except OSError as e:
@@ -120,7 +155,13 @@ def _format_from_suffix(path: PathLike) -> str:
         return "ply"
     if name.endswith(".splat"):
         return "splat"
-    raise format_error(path, "unknown scene format from the file name; use a .ply or .splat suffix or pass format=")
+    if name.endswith(".spz"):
+        return "spz"
+    if name.endswith((".sog", "meta.json")):
+        raise format_error(path, "writing SOG is not supported; save as .ply, .splat or .spz")
+    raise format_error(
+        path, "unknown scene format from the file name; use a .ply, .splat or .spz suffix or pass format="
+    )
 
 
 __all__ = [

@@ -155,6 +155,17 @@ def decode_plydata(
 ) -> Gaussians:
     """Decode an already-parsed compressed PLY (used by :func:`gaussedit.io.ply.read_ply` on detection)."""
     chunk, vertex, sh = _elements(ply, path)
+    with np.errstate(invalid="ignore", over="ignore"):  # NaN/inf chunk ranges: reported by validation instead
+        arrays = _decode_arrays(chunk, vertex, sh, path)
+    g = make_gaussians(arrays, device=device, dtype=dtype)
+    logger.debug("read %d Gaussians (SH degree %d) from compressed PLY %s", vertex.count, g.sh_degree, path)
+    return g
+
+
+def _decode_arrays(
+    chunk: plyfile.PlyElement, vertex: plyfile.PlyElement, sh: plyfile.PlyElement | None, path: PathLike
+) -> dict[str, np.ndarray]:
+    """The scene arrays (float64, shapes as in :func:`make_gaussians`) of checked compressed elements."""
     n = vertex.count
     chunks = {name: np.asarray(chunk.data[name], dtype=np.float64) for name in _names(chunk)}
 
@@ -172,7 +183,7 @@ def decode_plydata(
     rgb = rgba[:, :3]
     if "min_r" in chunks:
         rgb = lerp_chunks(rgb, *ranges("min_", "max_", ("r", "g", "b")))
-    arrays = {
+    return {
         "means": means,
         "log_scales": log_scales,
         "quats": unpack_rotation(packed["packed_rotation"]),
@@ -180,9 +191,6 @@ def decode_plydata(
         "sh_dc": (rgb - 0.5) / SH_C0,
         "sh_rest": _sh_rest(sh, n, path),
     }
-    g = make_gaussians(arrays, device=device, dtype=dtype)
-    logger.debug("read %d Gaussians (SH degree %d) from compressed PLY %s", n, g.sh_degree, path)
-    return g
 
 
 def _names(element: plyfile.PlyElement) -> list[str]:
@@ -259,8 +267,8 @@ __all__ = [
     "decode_sh_bytes",
     "lerp_chunks",
     "read_compressed_ply",
-    "unpack_111011",
     "unpack_8888",
+    "unpack_111011",
     "unpack_rotation",
     "unpack_unorm",
 ]

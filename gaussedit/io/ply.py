@@ -38,6 +38,7 @@ import torch
 from gaussedit.io import compressed_ply
 from gaussedit.io._common import (
     PathLike,
+    check_writable,
     column,
     element_columns,
     f_rest_to_sh_rest,
@@ -48,6 +49,7 @@ from gaussedit.io._common import (
     one_line,
     read_header_lines,
     read_plydata,
+    require_finite,
     sh_degree_for_f_rest,
     sh_rest_to_f_rest,
 )
@@ -184,17 +186,21 @@ def write_ply(gaussians: Gaussians, path: PathLike) -> None:
     ``extras`` when present, in their dtype, else zeros), then the remaining extras in order and dtype.
 
     Args:
-        gaussians: the scene (any device; non-float32 fields are converted to float32). NaNs are written as
-            they are.
+        gaussians: the scene (any device; non-float32 fields are converted to float32). It must be finite,
+            extras included: no file is created otherwise.
         path: destination; replaced only when writing succeeded.
 
     Raises:
-        SceneValidationError: inconsistent shapes.
+        SceneValidationError: inconsistent shapes, NaN/inf in a field or a floating extra, or float64 values
+            beyond the float32 range (message: path, field, number of rows, first row).
         SceneFormatError: an extra that PLY cannot hold (name with spaces, clash with a standard property,
             unsupported dtype or values out of 32-bit range).
     """
-    gaussians.validate(check_finite=False)
-    element = plyfile.PlyElement.describe(vertex_records(gaussians, path), "vertex")
+    check_writable(gaussians, path, ".ply")
+    records = vertex_records(gaussians, path)
+    if gaussians.dtype.itemsize > 4:  # float64 values beyond 3.4e38 became inf in the float32 records
+        _check_float32_range(records, path)
+    element = plyfile.PlyElement.describe(records, "vertex")
     with atomic_write(path) as f:
         plyfile.PlyData([element], text=False, byte_order="<").write(f)
     logger.debug("wrote %d Gaussians (SH degree %d) to %s", len(gaussians), gaussians.sh_degree, path)
@@ -234,6 +240,30 @@ def vertex_records(gaussians: Gaussians, path: PathLike = "<scene>") -> np.ndarr
     return records
 
 
+def _check_float32_range(records: np.ndarray, path: PathLike) -> None:
+    """Refuse finite float64 values that became inf as float32 (|x| > 3.4e38), per scene field."""
+    groups: dict[str, list[np.ndarray]] = {}
+    for name in records.dtype.names:
+        if records.dtype[name].kind == "f":
+            groups.setdefault(_field_of(name), []).append(records[name])
+    for field, columns in groups.items():
+        require_finite(
+            path, ".ply", field, np.stack(columns, axis=1), problem="values beyond the float32 range (|x| > 3.4e38)"
+        )
+
+
+def _field_of(name: str) -> str:
+    """The scene field a standard PLY property stores (``"y"`` -> ``"means"``), else ``"extra property 'name'"``."""
+    for field, names in (("means", POSITION), ("sh_dc", DC), ("log_scales", SCALES), ("quats", ROTATION)):
+        if name in names:
+            return field
+    if name == OPACITY:
+        return "opacity_logits"
+    if _F_REST.match(name):
+        return "sh_rest"
+    return f"extra property '{name}'"
+
+
 def _normal(gaussians: Gaussians, name: str, n: int, path: PathLike) -> np.ndarray:
     if name in gaussians.extras:
         return _ply_compatible(name, gaussians.extras[name], path)
@@ -270,4 +300,4 @@ def _ply_compatible(name: str, values: np.ndarray, path: PathLike) -> np.ndarray
     raise format_error(path, f"extra property '{name}' has dtype {one_line(dt)}, which PLY cannot store")
 
 
-__all__ = ["read_ply", "write_ply", "vertex_records", "REQUIRED"]
+__all__ = ["REQUIRED", "read_ply", "vertex_records", "write_ply"]

@@ -30,14 +30,14 @@ import logging
 import numpy as np
 import torch
 
-from gaussedit.errors import SceneValidationError
 from gaussedit.io._common import (
     PathLike,
     alpha_to_logit,
     check_input_file,
+    check_writable,
     format_error,
     make_gaussians,
-    one_line,
+    require_finite,
     sigmoid,
 )
 from gaussedit.io.atomic import atomic_write
@@ -69,7 +69,8 @@ def decode_records(records: np.ndarray) -> tuple[dict[str, np.ndarray], int]:
         scale values <= 0 that were clamped before the log.
     """
     n = records.shape[0]
-    scale = records["scale"].astype(np.float64)
+    with np.errstate(invalid="ignore"):  # signalling NaNs in the file: kept as NaN, reported by validation
+        scale = records["scale"].astype(np.float64)
     bad = scale < _TINY  # NaN compares False and stays NaN
     log_scales = np.log(np.where(bad, _TINY, scale))
     rgba = records["rgba"].astype(np.float64) / 255.0
@@ -129,7 +130,8 @@ def encode_records(gaussians: Gaussians, *, rounding: str = "nearest") -> np.nda
     n = len(g)
     records = np.empty(n, dtype=SPLAT_DTYPE)
     records["position"] = g.means.to("cpu", torch.float32).numpy()
-    records["scale"] = np.exp(g.log_scales.to("cpu", torch.float64).numpy()).astype(np.float32)
+    with np.errstate(over="ignore"):  # inf where exp overflows float32: write_splat refuses those rows
+        records["scale"] = np.exp(g.log_scales.to("cpu", torch.float64).numpy()).astype(np.float32)
 
     rgb = g.sh_dc.to("cpu", torch.float64).numpy() * SH_C0 + 0.5
     alpha = sigmoid(g.opacity_logits.to("cpu", torch.float64).numpy())
@@ -137,7 +139,13 @@ def encode_records(gaussians: Gaussians, *, rounding: str = "nearest") -> np.nda
     records["rgba"] = quantise(np.clip(rgba * 255.0, 0.0, 255.0)).astype(np.uint8)
 
     q = g.quats.to("cpu", torch.float64).numpy()
-    norm = np.linalg.norm(q, axis=1, keepdims=True)
+    with np.errstate(over="ignore"):
+        norm = np.linalg.norm(q, axis=1, keepdims=True)
+    big = ~np.isfinite(norm[:, 0])
+    if big.any():  # components beyond ~1e154 overflow the squares: scale those rows to a peak of 1 first
+        q = q.copy()  # may share memory with the scene's tensor
+        q[big] /= np.abs(q[big]).max(axis=1, keepdims=True)
+        norm[big] = np.linalg.norm(q[big], axis=1, keepdims=True)
     unit = np.where(norm > 0, q / np.where(norm > 0, norm, 1.0), np.array([1.0, 0.0, 0.0, 0.0]))
     records["rotation"] = quantise(np.clip(unit * 128.0 + 128.0, 0.0, 255.0)).astype(np.uint8)
     return records
@@ -147,12 +155,14 @@ def write_splat(gaussians: Gaussians, path: PathLike, *, rounding: str = "neares
     """Write an antimatter15 ``.splat`` file atomically (see the module docstring for the quantisation).
 
     Raises:
-        SceneValidationError: inconsistent shapes or non-finite values (prefixed with the path).
+        SceneValidationError: inconsistent shapes, NaN/inf in a field or a floating extra, or values that
+            overflow the file's float32 (means beyond 3.4e38, log-scales above 88.7); the message gives the path,
+            the field, the number of rows and the first row, and no file is created.
     """
-    try:
-        gaussians.validate(check_finite=True)
-    except SceneValidationError as e:
-        raise SceneValidationError(one_line(f"{path}: cannot write .splat: {e}")) from None
+    check_writable(gaussians, path, ".splat")
+    records = encode_records(gaussians, rounding=rounding)
+    require_finite(path, ".splat", "means", records["position"], "values beyond the float32 range (|x| > 3.4e38)")
+    require_finite(path, ".splat", "log_scales", records["scale"], "values above 88.7 (exp overflows float32)")
     dropped = []
     if gaussians.sh_degree > 0:
         dropped.append(f"SH degree {gaussians.sh_degree} coefficients (only the base colour is kept)")
@@ -160,7 +170,6 @@ def write_splat(gaussians: Gaussians, path: PathLike, *, rounding: str = "neares
         dropped.append(f"extras {', '.join(gaussians.extras)}")
     if dropped:
         logger.warning("%s: .splat cannot store %s; dropped", path, "; ".join(dropped))
-    records = encode_records(gaussians, rounding=rounding)
     with atomic_write(path) as f:
         f.write(records.tobytes())
     logger.debug("wrote %d Gaussians to %s", len(gaussians), path)

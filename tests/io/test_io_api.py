@@ -5,14 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from plyfile import PlyData, PlyElement
 
 from gaussedit.errors import GaussEditError, SceneFormatError, SceneValidationError
 from gaussedit.io import SUPPORTED_READ, SUPPORTED_WRITE, detect_format, load_scene, save_scene
+from gaussedit.io.ply import vertex_records
 
 
 def test_supported_formats():
-    assert set(SUPPORTED_READ) == {"ply", "compressed_ply", "splat"}
-    assert set(SUPPORTED_WRITE) == {"ply", "splat"}
+    assert set(SUPPORTED_READ) == {"ply", "compressed_ply", "splat", "spz", "sog"}
+    assert set(SUPPORTED_WRITE) == {"ply", "splat", "spz"}
 
 
 def test_save_dispatches_on_suffix(tmp_path, random_scene):
@@ -81,7 +83,7 @@ def test_validate_reports_nan_with_the_file_name(tmp_path, random_scene):
     g = random_scene(n=6)
     g.opacity_logits[4] = float("nan")
     path = tmp_path / "nan.ply"
-    save_scene(g, path)
+    PlyData([PlyElement.describe(vertex_records(g), "vertex")]).write(str(path))  # save_scene refuses NaN
     with pytest.raises(SceneValidationError) as info:
         load_scene(path)
     message = str(info.value)

@@ -227,12 +227,12 @@ def test_float64_scene_is_written_as_float32(tmp_path, random_scene):
     assert read_ply(path).equal(g.to(dtype=torch.float32))
 
 
-def test_nan_payloads_survive_a_round_trip_without_validation(tmp_path, random_scene):
+def test_nan_payloads_survive_a_read_without_validation(tmp_path, random_scene):
     g = random_scene(n=8)
     g.means[2, 1] = float("nan")
     g.log_scales[3, 0] = float("-inf")
     path = tmp_path / "nan.ply"
-    save_scene(g, path)
+    PlyData([PlyElement.describe(vertex_records(g), "vertex")]).write(str(path))  # save_scene refuses NaN
     g2 = load_scene(path, validate=False)
     assert g.equal(g2)
 

@@ -1,0 +1,167 @@
+"""The edit's previews: ``before.png``/``after.png`` views, ``turntable.mp4`` (before | after side by side), and the
+up axis in the log and the report.
+
+* **Preview views** (:func:`preview_cameras`): with ``edit.preview.cameras = "auto"`` and cameras that came with
+  the scene (``scene.cameras``, e.g. a 3DGS training output's ``cameras.json``), ``edit.preview.views`` of them:
+  those that see the ROI centre (in front of the camera, inside the middle 90% of the image), ordered by azimuth
+  about the up axis and evenly chosen, rendered at ``edit.preview.width`` and the height that keeps their aspect.
+  Otherwise (no cameras, none sees the ROI, ``cameras = "orbit"``) an orbit around the ROI about the view
+  sampler's up axis: evenly spaced azimuths at ``elevation_deg``, ``fov_deg``, ``radius_factor`` x the ROI's radius
+  scale.
+* **Turntable** (:func:`write_turntable`): ``edit.preview.turntable_frames`` views on that orbit (whatever the
+  preview views are), the input scene on the left and the edited one on the right with a 2-pixel white divider,
+  at ``turntable_fps``, as H.264 ``turntable.mp4`` (:mod:`gaussedit.io.video`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from gaussedit.cameras.camera import Cameras
+from gaussedit.edit.run_folder import TURNTABLE_FILE
+
+logger = logging.getLogger(__name__)
+
+DIVIDER_PX = 2
+IMAGE_MARGIN = 0.05
+"""The ROI centre must project this fraction of the image size inside each border for a scene camera to be used."""
+
+
+def orbit_preview_cameras(engine: Any, views: int) -> Cameras:
+    """``views`` cameras on the preview orbit around the ROI, about the engine's up axis."""
+    from gaussedit.cameras.orbit import orbit_views
+
+    p = engine.config.edit.preview
+    return orbit_views(
+        views, center=engine.roi.center.to(engine.dtype), radius=p.radius_factor * engine.roi.radius_scale,
+        elevation_deg=p.elevation_deg, fov_deg=p.fov_deg, width=p.width, height=p.height, up_axis=engine.up_axis,
+    )  # fmt: skip
+
+
+def preview_cameras(engine: Any) -> Cameras:
+    """The before/after preview views (module docstring): scene cameras that see the ROI, else the orbit."""
+    p = engine.config.edit.preview
+    if p.cameras == "auto" and engine.config.scene.cameras:
+        chosen = scene_preview_cameras(engine)
+        if chosen is not None:
+            return chosen
+    return orbit_preview_cameras(engine, p.views)
+
+
+def scene_preview_cameras(engine: Any) -> Cameras | None:
+    """Up to ``edit.preview.views`` of the scene's cameras that see the ROI centre, or None (none do, or the
+    cameras file cannot be read any more: a warning)."""
+    from gaussedit.cameras import load_camera_views
+    from gaussedit.cameras.orbit import orbit_basis
+    from gaussedit.errors import GaussEditError
+
+    cfg = engine.config
+    path = cfg.scene.cameras
+    try:
+        views = load_camera_views(path)
+    except GaussEditError as exc:
+        logger.warning("previews from an orbit: the scene's cameras are unusable (%s)", exc)
+        return None
+    center = engine.roi.center.detach().cpu().to(torch.float64)
+    seeing = [v for v in views if _sees(v, center)]
+    if not seeing:
+        logger.info("previews from an orbit: none of the %d cameras in %s sees the ROI centre", len(views), path)
+        return None
+    _, a0, a90 = orbit_basis(engine.up_axis)
+
+    def azimuth(v: Any) -> float:
+        eye = torch.linalg.inv(v.viewmat.to(torch.float64))[:3, 3] - center
+        return math.atan2(float(eye @ a90), float(eye @ a0)) % (2 * math.pi)
+
+    seeing.sort(key=azimuth)
+    n = min(cfg.edit.preview.views, len(seeing))
+    picks = sorted(set(np.linspace(0, len(seeing), n, endpoint=False).astype(int).tolist()))
+    chosen = [seeing[i] for i in picks]
+    first = chosen[0]
+    width = int(cfg.edit.preview.width)
+    height = max(8, round(width * first.height / first.width / 2) * 2)
+    Ks = []
+    for v in chosen:
+        K = v.K.to(torch.float64).clone()
+        K[0] *= width / v.width
+        K[1] *= height / v.height
+        Ks.append(K)
+    cams = Cameras(torch.stack([v.viewmat.to(torch.float64) for v in chosen]), torch.stack(Ks), width, height)
+    logger.debug("previews from %d of the %d cameras in %s that see the ROI", n, len(seeing), path)
+    return cams.to(engine.roi.center.device, engine.dtype)
+
+
+def _sees(view: Any, center: torch.Tensor) -> bool:
+    """Whether a point (3,) float64 is in front of a view and projects inside its image's middle part."""
+    m = view.viewmat.to(torch.float64)
+    p = m[:3, :3] @ center + m[:3, 3]
+    if float(p[2]) <= 1e-9:
+        return False
+    K = view.K.to(torch.float64)
+    u = float(K[0, 0] * p[0] / p[2] + K[0, 2])
+    v = float(K[1, 1] * p[1] / p[2] + K[1, 2])
+    mx, my = IMAGE_MARGIN * view.width, IMAGE_MARGIN * view.height
+    return mx <= u <= view.width - mx and my <= v <= view.height - my
+
+
+def turntable_frames(engine: Any, before: Any, after: Any) -> torch.Tensor:
+    """(F, H, 2W + divider, 3) float frames: ``before`` | ``after`` on the preview orbit."""
+    p = engine.config.edit.preview
+    cams = orbit_preview_cameras(engine, p.turntable_frames)
+    left, _ = engine.render_views(before, cams)
+    right, _ = engine.render_views(after, cams)
+    divider = torch.ones(left.shape[0], left.shape[1], DIVIDER_PX, 3, dtype=left.dtype)
+    return torch.cat([left, divider, right], dim=2)
+
+
+def write_turntable(engine: Any, final: Any) -> Path | None:
+    """Write ``turntable.mp4`` (input | edited) to the run folder when ``edit.preview.turntable``; its path."""
+    from gaussedit.io.video import write_video
+
+    p = engine.config.edit.preview
+    if engine.out_dir is None or not p.turntable:
+        return None
+    return write_video(turntable_frames(engine, engine.input_scene, final), engine.out_dir / TURNTABLE_FILE,
+                       fps=p.turntable_fps)  # fmt: skip
+
+
+def output_names(engine: Any, scene: str, before: str, after: str) -> dict[str, str]:
+    """The report's ``outputs``: the scene and previews, and the turntable when written."""
+    if engine.out_dir is None:
+        return {}
+    out = {"scene": scene, "before": before, "after": after}
+    if engine.config.edit.preview.turntable:
+        out["turntable"] = TURNTABLE_FILE
+    return out
+
+
+def up_axis_report(engine: Any) -> dict[str, Any]:
+    """The report's ``up_axis``: the axis the run used and where it came from (``[scene]``; "" when the run was
+    configured in Python without the CLI's detection)."""
+    s = engine.config.scene
+    return {"axis": engine.up_axis, "source": s.up_source or "config", "confidence": s.up_confidence,
+            "detail": s.up_detail, "preview_cameras": s.cameras or None}  # fmt: skip
+
+
+def log_up_axis(engine: Any) -> None:
+    """One info line with the run's up axis (a warning when an estimate is unsure, suggesting ``--up``)."""
+    s = engine.config.scene
+    if not s.up_source:
+        return
+    confidence = f", confidence {s.up_confidence:.2f}" if s.up_confidence is not None else ""
+    detail = f": {s.up_detail}" if s.up_detail else ""
+    unsure = s.up_source in ("scene", "default") and (s.up_confidence or 0.0) < 0.3
+    (logger.warning if unsure else logger.info)(
+        "up axis %s (from the %s%s%s)%s", engine.up_axis, s.up_source, detail, confidence,
+        "; if the previews are sideways, pass --up" if unsure else "",
+    )  # fmt: skip
+
+
+__all__ = ["TURNTABLE_FILE", "log_up_axis", "output_names", "preview_cameras", "turntable_frames",
+           "up_axis_report", "write_turntable"]  # fmt: skip

@@ -1,0 +1,417 @@
+"""The web editor on viser: the scene as splats, the ROI gizmo and fields, the edit form, progress and preview.
+
+:func:`serve` runs it until Ctrl-C; :func:`start` returns a running :class:`Editor` (tests, embedding). The page
+is built from viser's own GUI elements; all logic is in :class:`~gaussedit.ui.state.UiSession`. One thread polls
+the session (every :data:`POLL_SECONDS`): it recomputes the ROI count after the ROI moved, moves the progress
+bar and swaps in a new preview when the run wrote a newer checkpoint (``docs/ui.md``).
+
+viser is imported only here (``pip install gaussedit[ui]``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import sys
+import threading
+import time
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from gaussedit.errors import GaussEditError
+from gaussedit.ui.roi_model import ROI_SHAPES, RoiModel, euler_deg_to_wxyz, wireframe_segments, wxyz_to_euler_deg
+from gaussedit.ui.splats import SplatArrays, splat_arrays
+from gaussedit.ui.state import EditForm, UiConfig, UiSession
+
+logger = logging.getLogger(__name__)
+
+POLL_SECONDS = 0.2
+"""How often the editor reads the run's files and refreshes the ROI count."""
+
+ROI_COLOUR = (255, 170, 0)
+_AXES = "XYZ"
+
+
+def require_viser() -> Any:
+    """The viser module.
+
+    Raises:
+        GaussEditError: viser is not installed (one line: ``pip install gaussedit[ui]``).
+    """
+    try:
+        import viser
+    except ImportError:
+        raise GaussEditError("the web editor needs viser, which is not installed: pip install gaussedit[ui]") from None
+    return viser
+
+
+def up_vector(up: str) -> np.ndarray:
+    """The unit vector of an up-axis name (``+z``, ``-y``, ...)."""
+    from gaussedit.cameras.orbit import orbit_basis
+
+    return orbit_basis(up)[0].numpy()
+
+
+class Editor:
+    """A running editor: the viser server, its page, and the polling thread.
+
+    Args:
+        session: the editor's state.
+        server: a started ``viser.ViserServer``.
+    """
+
+    def __init__(self, session: UiSession, server: Any) -> None:
+        self.session = session
+        self.server = server
+        self._stop = threading.Event()
+        self._sync = threading.local()  # set while the app writes fields itself (their callbacks then do nothing)
+        self._roi_dirty = threading.Event()
+        self._splats: Any = None
+        self._splat_slot = 1
+        self._roi_node: Any = None
+        self._roi_shape_node: Any = None
+        self._roi_shape = ""
+        self._build_scene()
+        self._build_gui()
+        self._thread = threading.Thread(target=self._poll_loop, name="gaussedit-ui-poll", daemon=True)
+        self._thread.start()
+
+    @property
+    def url(self) -> str:
+        """``http://HOST:PORT`` of the page."""
+        return f"http://{_url_host(self.server.get_host())}:{self.server.get_port()}"
+
+    # ------------------------------------------------------------------ scene
+    def _build_scene(self) -> None:
+        s = self.session
+        up = s.config.up
+        self.server.scene.set_up_direction(up)  # the one place the up axis is used: switch to a detected one here
+        means = s.scene.means.detach().double().cpu().numpy()
+        center = np.median(means, axis=0)
+        lo, hi = np.quantile(means, [0.05, 0.95], axis=0)
+        extent = float(np.linalg.norm(hi - lo)) or 1.0
+        u = up_vector(up)
+        side = np.roll(np.abs(u), 1)  # an axis orthogonal to up
+        side2 = np.cross(u, side)
+        direction = 0.75 * side + 0.45 * side2 + 0.55 * u
+        direction /= np.linalg.norm(direction)
+        self.server.initial_camera.look_at = tuple(center)
+        self.server.initial_camera.position = tuple(center + 1.1 * extent * direction)
+        self.server.initial_camera.up = tuple(u)
+        self._show_splats(splat_arrays(s.scene))
+        self._place_roi(s.roi, rebuild=True)
+
+    def _show_splats(self, arrays: SplatArrays) -> None:
+        old = self._splats
+        self._splat_slot = 1 - self._splat_slot  # two node names: the new splats are in before the old go
+        self._splats = self.server.scene.add_gaussian_splats(
+            f"/scene/splats-{self._splat_slot}", centers=arrays.centers, covariances=arrays.covariances,
+            rgbs=arrays.rgbs, opacities=arrays.opacities, visible=self._scene_visible(),
+        )  # fmt: skip
+        if old is not None:
+            with contextlib.suppress(Exception):
+                old.remove()
+
+    def _scene_visible(self) -> bool:
+        toggle = getattr(self, "show_scene", None)  # not there yet while the scene is first shown
+        return True if toggle is None else bool(toggle.value)
+
+    def _set_scene_visible(self, visible: bool) -> None:
+        if self._splats is not None:
+            self._splats.visible = visible
+
+    def _place_roi(self, roi: RoiModel, *, rebuild: bool = False) -> None:
+        """Move the gizmo and its shape to ``roi`` (rebuilt when the shape changed)."""
+        scene = self.server.scene
+        if rebuild or roi.shape != self._roi_shape or self._roi_node is None:
+            for node in (self._roi_shape_node, self._roi_node):
+                if node is not None:
+                    with contextlib.suppress(Exception):
+                        node.remove()
+            # Splats are drawn over other objects, so the gizmo reaches well outside the ROI to stay visible.
+            size = max(roi.half_extents) if roi.shape == "box" else roi.radius
+            self._roi_node = scene.add_transform_controls(
+                "/roi", scale=max(0.3, 3.0 * size), position=roi.center, wxyz=roi.wxyz,
+                disable_rotations=roi.shape == "sphere", depth_test=False,
+            )  # fmt: skip
+            self._roi_node.on_update(self._on_gizmo)
+            self._roi_shape_node = None
+            self._roi_shape = roi.shape
+        else:
+            self._roi_node.position = roi.center
+            self._roi_node.wxyz = roi.wxyz if roi.shape == "box" else (1.0, 0.0, 0.0, 0.0)
+        if self._roi_shape_node is not None:
+            with contextlib.suppress(Exception):
+                self._roi_shape_node.remove()
+        self._roi_shape_node = scene.add_line_segments(
+            "/roi/shape", wireframe_segments(roi), ROI_COLOUR, thickness=2.0, thickness_units="screen"
+        )
+
+    def _on_gizmo(self, event: Any) -> None:
+        node = event.target
+        roi = self.session.roi
+        wxyz = tuple(float(v) for v in node.wxyz) if roi.shape == "box" else roi.wxyz
+        self._update_roi(replace(roi, center=tuple(round(float(v), 4) for v in node.position), wxyz=wxyz),
+                         move_gizmo=False)  # fmt: skip
+
+    # ------------------------------------------------------------------ GUI
+    def _build_gui(self) -> None:
+        from gaussedit.io import SUPPORTED_WRITE
+
+        gui, s, cfg = self.server.gui, self.session, self.session.config
+        gui.configure_theme(control_width="large")
+        gui.add_markdown(f"**gaussedit** · scene `{s.scene_name}` · {len(s.scene)} Gaussians")
+
+        with gui.add_folder("Region (ROI)"):
+            self.shape = gui.add_dropdown("Shape", ROI_SHAPES, initial_value=s.roi.shape)
+            self.center = [gui.add_number(f"Center {a}", s.roi.center[i], step=0.01) for i, a in enumerate(_AXES)]
+            self.size = [gui.add_number(f"Half size {a}", s.roi.half_extents[i], min=0.0, step=0.01)
+                         for i, a in enumerate(_AXES)]  # fmt: skip
+            angles = wxyz_to_euler_deg(s.roi.wxyz)
+            self.angles = [gui.add_number(f"Rotate {a} (deg)", angles[i], min=-180.0, max=180.0, step=1.0)
+                           for i, a in enumerate(_AXES)]  # fmt: skip
+            self.radius = gui.add_number("Radius", s.roi.radius, min=0.0, step=0.01)
+            self.show_scene = gui.add_checkbox("Show scene", True, hint="hide the splats to see the whole gizmo")
+            self.inside = gui.add_text("Inside", "", disabled=True)
+            self.spec = gui.add_text("ROI spec", "", disabled=True, hint="copy into gaussedit edit --roi")
+        self.shape.on_update(self._on_shape)
+        self.show_scene.on_update(lambda _: self._set_scene_visible(bool(self.show_scene.value)))
+        for field in (*self.center, *self.size, *self.angles, self.radius):
+            field.on_update(self._on_roi_fields)
+        self._show_shape_fields(s.roi.shape)
+
+        with gui.add_folder("Edit"):
+            self.prompt = gui.add_text("Prompt", cfg.prompt)
+            self.category = gui.add_text("Category", cfg.category, hint="prompt.category, e.g. horse")
+            concepts = s.concept_files()
+            self.concept = gui.add_dropdown("Concept file", concepts, initial_value=concepts[0])
+            pipelines = s.pipelines()
+            start = cfg.pipeline if cfg.pipeline in pipelines else pipelines[0]
+            self.pipeline = gui.add_dropdown("Pipeline", pipelines, initial_value=start)
+            self.iterations = gui.add_number("Iterations", int(cfg.iterations), min=1, step=1)
+            self.preview_every = gui.add_number("Preview every", int(cfg.preview_every), min=1, step=1)
+            self.run_button = gui.add_button("Run")
+            self.stop_button = gui.add_button("Stop", disabled=True)
+            self.resume_button = gui.add_button("Resume", disabled=True)
+            self.rescan_button = gui.add_button("Rescan folders")
+            self.progress = gui.add_progress_bar(0.0, animated=False)
+            self.progress_text = gui.add_text("Progress", "0 of 0", disabled=True)
+            self.status = gui.add_text("Status", "", disabled=True)
+            self.preview = gui.add_text("Preview", s.result_label, disabled=True)
+        self.run_button.on_click(lambda _: self._action(self._run))
+        self.stop_button.on_click(lambda _: self._action(self.session.stop))
+        self.resume_button.on_click(lambda _: self._action(self._resume))
+        self.rescan_button.on_click(lambda _: self._action(self._rescan))
+
+        with gui.add_folder("Save"):
+            self.save_name = gui.add_text("Save as", "workspace/edited.ply", hint="a name inside an opened folder")
+            self.save_format = gui.add_dropdown("Format", SUPPORTED_WRITE, initial_value=SUPPORTED_WRITE[0])
+            self.overwrite = gui.add_checkbox("Overwrite", False)
+            self.save_button = gui.add_button("Save")
+            folders = ", ".join(r.label for r in s.roots.roots)
+            gui.add_markdown(f"Opened folders: {folders}")
+        self.save_button.on_click(lambda _: self._action(self._save))
+        self.message = gui.add_text("Message", "", disabled=True)
+        self._roi_dirty.set()
+
+    # ------------------------------------------------------------------ ROI fields
+    def _syncing(self) -> bool:
+        return getattr(self._sync, "active", False)
+
+    @contextlib.contextmanager
+    def _writing_fields(self):
+        self._sync.active = True
+        try:
+            yield
+        finally:
+            self._sync.active = False
+
+    def _show_shape_fields(self, shape: str) -> None:
+        for field in (*self.size, *self.angles):
+            field.visible = shape == "box"
+        self.radius.visible = shape == "sphere"
+
+    def _on_shape(self, event: Any) -> None:
+        if self._syncing():
+            return
+        roi = self.session.roi.with_shape(self.shape.value)
+        self._show_shape_fields(roi.shape)
+        self._update_roi(roi)
+
+    def _on_roi_fields(self, event: Any) -> None:
+        if self._syncing():
+            return
+        roi = self.session.roi
+        center = tuple(float(f.value) for f in self.center)
+        if roi.shape == "box":
+            half = tuple(max(0.0, float(f.value)) for f in self.size)
+            wxyz = euler_deg_to_wxyz(*(float(f.value) for f in self.angles))
+            roi = replace(roi, center=center, half_extents=half, wxyz=wxyz)
+        else:
+            roi = replace(roi, center=center, radius=max(0.0, float(self.radius.value)))
+        self._update_roi(roi)
+
+    def _update_roi(self, roi: RoiModel, *, move_gizmo: bool = True) -> None:
+        """Take a new ROI from the gizmo or the fields: mirror it everywhere; the count follows in the poll loop."""
+        self.session.roi = roi  # the count and spec are computed (and checked) in the poll loop
+        with self._writing_fields():
+            for i, f in enumerate(self.center):
+                f.value = roi.center[i]
+            if roi.shape == "box":
+                for i, f in enumerate(self.size):
+                    f.value = roi.half_extents[i]
+                if not move_gizmo:
+                    for f, a in zip(self.angles, wxyz_to_euler_deg(roi.wxyz)):
+                        f.value = a
+            else:
+                self.radius.value = roi.radius
+        if move_gizmo or roi.shape != self._roi_shape:
+            self._place_roi(roi)
+        self._roi_dirty.set()
+
+    def _refresh_roi_info(self) -> None:
+        try:
+            info = self.session.roi_info()
+        except GaussEditError as exc:
+            self.inside.value = "-"
+            self.spec.value = self.session.redact(" ".join(str(exc).split()))
+            return
+        self.inside.value = info.text
+        self.spec.value = info.spec
+
+    # ------------------------------------------------------------------ actions
+    def _action(self, func: Any) -> None:
+        """Run a button's action; its one-line result or error goes to the Message field."""
+        try:
+            result = func()
+        except GaussEditError as exc:
+            self.message.value = "error: " + self.session.redact(" ".join(str(exc).split()))
+            return
+        except Exception as exc:  # a bug: keep the server alive, log the traceback
+            logger.exception("ui action failed")
+            self.message.value = f"error: {type(exc).__name__}: {self.session.redact(str(exc))}"
+            return
+        self.message.value = result if isinstance(result, str) else ""
+
+    def _form(self) -> EditForm:
+        return EditForm(
+            prompt=str(self.prompt.value), pipeline=str(self.pipeline.value), iterations=int(self.iterations.value),
+            preview_every=int(self.preview_every.value), category=str(self.category.value),
+            concept=str(self.concept.value),
+        )  # fmt: skip
+
+    def _run(self) -> str:
+        name = self.session.run(self._form())
+        self.run_button.disabled = True
+        self.stop_button.disabled = False
+        self.resume_button.disabled = True
+        return f"started {name}"
+
+    def _resume(self) -> str:
+        name = self.session.resume(int(self.iterations.value))
+        self.run_button.disabled = True
+        self.stop_button.disabled = False
+        self.resume_button.disabled = True
+        return f"resumed {name}"
+
+    def _save(self) -> str:
+        written = self.session.save(str(self.save_name.value), str(self.save_format.value),
+                                    overwrite=bool(self.overwrite.value))  # fmt: skip
+        return f"saved {written} ({self.session.result_label})"
+
+    def _rescan(self) -> str:
+        pipelines, concepts = self.session.pipelines(), self.session.concept_files()
+        self.pipeline.options = pipelines
+        self.concept.options = concepts
+        return f"{len(pipelines)} pipelines, {len(concepts) - 1} concept files"
+
+    # ------------------------------------------------------------------ polling
+    def _poll_loop(self) -> None:
+        while not self._stop.wait(POLL_SECONDS):
+            try:
+                self._poll_once()
+            except Exception:  # keep polling: one bad read must not freeze the page
+                logger.exception("ui poll failed")
+
+    def _poll_once(self) -> None:
+        if self._roi_dirty.is_set():
+            self._roi_dirty.clear()
+            self._refresh_roi_info()
+        result = self.session.poll()
+        if result.preview is not None:
+            self._show_splats(result.preview)
+            self.preview.value = result.preview_label
+        self.status.value = result.status
+        if result.progress is not None:
+            p = result.progress
+            self.progress.value = round(100.0 * p.fraction, 1)
+            self.progress_text.value = f"{p.total if p.done else p.step} of {p.total}"
+        if result.state != "idle":
+            busy = result.state in ("running", "stopping")
+            self.run_button.disabled = busy
+            self.stop_button.disabled = not busy
+            run = self.session.current_run
+            self.resume_button.disabled = busy or run is None or run.progress().checkpoint is None
+
+    def close(self) -> None:
+        """Stop polling, stop a running edit (it checkpoints), stop the server."""
+        self._stop.set()
+        self._thread.join(timeout=5)
+        self.session.close()
+        with contextlib.redirect_stdout(sys.stderr):  # viser prints "Server stopped" on stdout
+            self.server.stop()
+
+
+def _url_host(host: str) -> str:
+    if host in ("0.0.0.0", "::", ""):
+        return "127.0.0.1"
+    return f"[{host}]" if ":" in host else host
+
+
+def start(config: UiConfig) -> Editor:
+    """Open the session and start the server; the running :class:`Editor`.
+
+    Raises:
+        GaussEditError: viser missing, or a bad scene, folder or ROI.
+    """
+    viser = require_viser()
+    if not (0 <= config.port <= 65535):
+        raise GaussEditError(f"--port {config.port} is not a port number (0-65535; 0 picks a free one)")
+    session = UiSession.open(config)
+    with contextlib.redirect_stdout(sys.stderr):  # viser's banner goes to stdout; ours is the URL alone
+        server = viser.ViserServer(host=config.host, port=config.port, label="gaussedit", verbose=False)
+    try:
+        return Editor(session, server)
+    except BaseException:
+        with contextlib.redirect_stdout(sys.stderr):
+            server.stop()
+        raise
+
+
+def serve(config: UiConfig, *, out: Any = None) -> int:
+    """Run the editor until Ctrl-C: print its URL (one line on ``out``, default stdout), then serve.
+
+    Returns:
+        0 after Ctrl-C (a running edit is stopped with a checkpoint first).
+    """
+    editor = start(config)
+    if config.host not in ("127.0.0.1", "localhost", "::1"):
+        logger.warning("listening on %s: anyone who can reach this address can use the editor (it has no login)",
+                       config.host)  # fmt: skip
+    stream = sys.stdout if out is None else out
+    print(editor.url, file=stream, flush=True)
+    logger.info("gaussedit ui: open %s in a browser; Ctrl-C stops", editor.url)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        logger.info("stopping the editor")
+    finally:
+        editor.close()
+    return 0
+
+
+__all__ = ["POLL_SECONDS", "Editor", "require_viser", "serve", "start", "up_vector"]
+

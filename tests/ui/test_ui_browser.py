@@ -1,0 +1,293 @@
+"""The web editor in a real browser: Debian's chromium and chromium-driver through selenium, headless, WebGL on
+SwiftShader.
+
+It starts ``gaussedit ui`` (the demo scene, a tiny mock pipeline), opens the page, checks that the canvas is not
+blank (pixel statistics of a screenshot), moves the ROI through its "Center X" field and sees the count of
+Gaussians inside change, runs a short edit and waits for the progress to reach the end and the preview to become
+the final scene (the "Preview" field, and a screenshot that differs from the one before the run). Screenshots are
+kept in ``test-artifacts/ui/`` at the repository root (the path is printed).
+
+Skipped, with the reason, where selenium, viser, chromium or chromedriver is missing (``.ci/run`` installs
+chromium and chromium-driver). Every wait has a timeout and the whole test has a deadline, so it cannot hang.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import re
+import select
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from ui_helpers import TINY
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+ARTIFACTS = REPO_ROOT / "test-artifacts" / "ui"
+DEADLINE_S = 300  # the whole test, hard (it takes 30-60 s on 2 cores, longer while other jobs load them)
+WAIT_S = 60  # one step of it
+RUN_WAIT_S = 180  # the edit run
+ITERATIONS = 12
+CHROME_FLAGS = (
+    "--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+    "--disable-dev-shm-usage", "--window-size=1400,1000", "--disable-gpu-sandbox", "--no-first-run",
+)  # fmt: skip
+
+pytestmark = pytest.mark.slow
+
+
+def _find(*names: str) -> str | None:
+    for name in names:
+        found = shutil.which(name)
+        if found:
+            return found
+    return None
+
+
+@pytest.fixture(scope="module")
+def browser_tools():
+    """(chromium, chromedriver) paths; skips with the reason when anything the test needs is missing."""
+    pytest.importorskip("selenium", reason="selenium is not installed (pip install gaussedit[test])")
+    pytest.importorskip("viser", reason="viser is not installed (pip install gaussedit[ui])")
+    chromium = _find("chromium", "chromium-browser", "google-chrome")
+    driver = _find("chromedriver")
+    if chromium is None or driver is None:
+        pytest.skip("chromium and chromedriver are not installed (apt-get install chromium chromium-driver)")
+    return chromium, driver
+
+
+class _Deadline:
+    """SIGALRM after ``seconds``: raises TimeoutError in the test, so cleanup still runs."""
+
+    def __init__(self, seconds: int) -> None:
+        self.seconds = seconds
+
+    def _fire(self, signum, frame):
+        raise TimeoutError(f"the browser test ran past its {self.seconds} s deadline")
+
+    def __enter__(self):
+        self._armed = threading.current_thread() is threading.main_thread()  # signals need the main thread
+        if self._armed:
+            self._old = signal.signal(signal.SIGALRM, self._fire)
+            signal.alarm(self.seconds)
+        return self
+
+    def __exit__(self, *exc):
+        if self._armed:
+            signal.alarm(0)
+            signal.signal(signal.SIGALRM, self._old)
+
+
+def _start_ui(tmp_path: Path) -> tuple[subprocess.Popen, str]:
+    sets = [arg for item in TINY for arg in ("--set", item)]
+    with open(tmp_path / "ui.log", "wb") as log:  # the child keeps its own descriptor
+        proc = _popen_ui(tmp_path, sets, log)
+    ready, _, _ = select.select([proc.stdout], [], [], WAIT_S)
+    url = proc.stdout.readline().strip() if ready else ""
+    if not re.fullmatch(r"http://127\.0\.0\.1:\d+", url):
+        proc.kill()
+        raise AssertionError(f"gaussedit ui printed {url!r}; log: {(tmp_path / 'ui.log').read_text()[-2000:]}")
+    return proc, url
+
+
+def _popen_ui(tmp_path: Path, sets: list[str], log) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "gaussedit", "ui", "--port", "0", "--workspace", str(tmp_path / "ws"),
+         "--iterations", str(ITERATIONS), "--preview-every", "4", "--seed", "0", *sets],
+        stdout=subprocess.PIPE, stderr=log, text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1", "OMP_NUM_THREADS": "1"},  # one torch thread per run
+    )  # fmt: skip
+
+
+def _stop_ui(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+class Page:
+    """The editor's page: its fields by label, screenshots, pixel statistics."""
+
+    def __init__(self, driver, artifacts: Path) -> None:
+        from selenium.webdriver.support.ui import WebDriverWait
+
+        self.driver, self.artifacts = driver, artifacts
+        self.wait = WebDriverWait(driver, WAIT_S, poll_frequency=0.2)
+
+    def field(self, label: str):
+        """The input of the GUI element labelled ``label``."""
+        from selenium.webdriver.common.by import By
+
+        # viser lays a row out as [label] [control]; the label's "for" is not always the input's id
+        row = f"//label[normalize-space()='{label}']/ancestor::div[1]/following-sibling::*"
+        return self.driver.find_element(By.XPATH, f"({row}//input[not(@type='hidden')])[1]")
+
+    def value(self, label: str) -> str:
+        from selenium.common.exceptions import WebDriverException
+
+        try:
+            return self.field(label).get_attribute("value") or ""
+        except WebDriverException:  # not rendered yet, or re-rendered while read
+            return ""
+
+    def until_value(self, label: str, predicate, what: str) -> str:
+        self.wait.until(lambda _: predicate(self.value(label)), f"{label!r} never {what}; last {self.value(label)!r}")
+        return self.value(label)
+
+    def type_into(self, label: str, text: str) -> None:
+        from selenium.webdriver.common.keys import Keys
+
+        element = self.field(label)
+        element.click()
+        element.send_keys(Keys.CONTROL, "a")
+        element.send_keys(Keys.DELETE)
+        element.send_keys(text)
+        element.send_keys(Keys.TAB)
+
+    def click(self, text: str) -> None:
+        from selenium.webdriver.common.by import By
+
+        button = self.driver.find_element(By.XPATH, f"//button[normalize-space()='{text}']")
+        self.wait.until(lambda _: button.is_enabled(), f"button {text!r} stayed disabled")
+        button.click()
+
+    def viewport(self, name: str | None = None) -> np.ndarray:
+        """A screenshot's 3D view (left of the control panel, below the notification corner) as (H, W, 3)
+        uint8; saved as ``name``.png when given."""
+        from PIL import Image
+
+        png = self.driver.get_screenshot_as_png()
+        if name:
+            (self.artifacts / f"{name}.png").write_bytes(png)
+        image = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
+        h, w = image.shape[:2]
+        return image[int(0.2 * h) : int(0.95 * h), int(0.25 * w) : int(0.68 * w)]
+
+
+def _not_blank(view: np.ndarray) -> tuple[float, float]:
+    """(standard deviation of the grey levels, fraction of pixels far from the background colour: the median of
+    the view's top rows, which show the sky behind the scene)."""
+    grey = view.astype(np.float64).mean(axis=2)
+    background = np.median(view[:6].reshape(-1, 3), axis=0).astype(np.int16)
+    differs = (np.abs(view.astype(np.int16) - background).max(axis=2) > 24).mean()
+    return float(grey.std()), float(differs)
+
+
+def test_the_editor_in_a_real_browser(browser_tools, tmp_path):
+    from selenium import webdriver
+    from selenium.common.exceptions import WebDriverException
+    from selenium.webdriver.chrome.options import Options
+    from selenium.webdriver.chrome.service import Service
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    chromium, chromedriver = browser_tools
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    for old in ARTIFACTS.glob("*.png"):
+        old.unlink()
+    print(f"\nscreenshots: {ARTIFACTS}")
+    t0 = time.monotonic()
+    marks: list[str] = []
+
+    def mark(what: str) -> None:
+        marks.append(f"{what} {time.monotonic() - t0:.1f}s")
+
+    with _Deadline(DEADLINE_S):
+        proc, url = _start_ui(tmp_path)
+        mark("ui up")
+        driver = None
+        try:
+            options = Options()
+            options.binary_location = chromium
+            for flag in CHROME_FLAGS:
+                options.add_argument(flag)
+            driver = webdriver.Chrome(options=options, service=Service(chromedriver))
+            driver.set_page_load_timeout(WAIT_S)
+            driver.set_script_timeout(WAIT_S)
+            driver.get(url)
+            page = Page(driver, ARTIFACTS)
+            mark("page loaded")
+
+            # The page is there and knows the scene: 1536 of the demo's 4036 Gaussians are in the cube's ROI.
+            start = page.until_value("Inside", lambda v: re.fullmatch(r"\d+ of 4036 Gaussians", v), "showed a count")
+            assert start == "1536 of 4036 Gaussians"
+            assert page.value("ROI spec") == "box:-0.55,-0.55,0.025,0.55,0.55,1.1"
+            mark("count shown")
+
+            # The canvas shows the splats: not one flat colour.
+            stats: list[tuple[float, float]] = []
+
+            def drawn(_):
+                stats.append(_not_blank(page.viewport()))
+                return stats[-1][0] > 8.0 and stats[-1][1] > 0.05
+
+            page.wait.until(drawn, f"the 3D view stayed blank; (std, non-background fraction) {stats[-1:]}")
+            before = page.viewport("01-scene")
+            mark("canvas drawn")
+            std, fraction = _not_blank(before)
+            print(f"scene: grey std {std:.1f}, {100 * fraction:.0f}% non-background pixels")
+
+            # Move the ROI through the GUI: the count and the spec follow.
+            page.type_into("Center X", "0.5")
+            moved = page.until_value("Inside", lambda v: v not in ("", start), "changed after moving the ROI")
+            assert re.fullmatch(r"\d+ of 4036 Gaussians", moved) and int(moved.split()[0]) < 1536
+            assert page.value("ROI spec") == "box:-0.05,-0.55,0.025,1.05,0.55,1.1"
+            page.viewport("02-roi-moved")
+            page.type_into("Center X", "0")
+            page.until_value("Inside", lambda v: v == start, "came back with the ROI")
+            mark("ROI moved and back")
+
+            # Run a short mock edit: the progress reaches the end and the preview becomes the final scene.
+            before = page.viewport()
+            page.click("Run")
+            page.until_value("Status", lambda v: "running" in v or "done" in v, "said the run started")
+            previews = set()
+
+            def finished(_):
+                previews.add(page.value("Preview"))
+                return page.value("Progress") == f"{ITERATIONS} of {ITERATIONS}" and page.value("Preview").startswith(
+                    "final"
+                )
+
+            WebDriverWait(driver, RUN_WAIT_S, poll_frequency=0.2).until(
+                finished, f"the run never finished; status {page.value('Status')!r}"
+            )
+            mark("run finished")
+            assert page.value("Preview") == f"final (step {ITERATIONS})"
+            bar = driver.find_element(By.XPATH, "//*[@role='progressbar']")
+            page.wait.until(lambda _: bar.get_attribute("aria-valuenow") == "100", "the progress bar did not fill")
+            assert page.value("Status").startswith("run-0001: done"), page.value("Status")
+            print(f"previews seen: {sorted(p for p in previews if p)}")
+
+            # ... and the 3D view shows it: the cube's Gaussians were re-initialised and optimised.
+            diffs: list[float] = []
+
+            def changed(_):
+                after = page.viewport()
+                diffs.append(float(np.abs(after.astype(np.int16) - before.astype(np.int16)).mean()))
+                return diffs[-1] > 1.0
+
+            page.wait.until(changed, f"the 3D view did not change after the run; mean abs diff {diffs[-1:]}")
+            page.viewport("03-final")
+            assert _not_blank(page.viewport())[1] > 0.05
+            mark("preview shown")
+            print(f"after the run: mean abs pixel change {diffs[-1]:.2f}; timings: {', '.join(marks)}")
+            assert (tmp_path / "ws" / "runs" / "run-0001" / "edited.ply").is_file()
+        finally:
+            if driver is not None:
+                with contextlib.suppress(WebDriverException):
+                    driver.save_screenshot(str(ARTIFACTS / "99-last.png"))
+                driver.quit()
+            _stop_ui(proc)
