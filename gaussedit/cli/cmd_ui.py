@@ -9,8 +9,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from gaussedit.cameras.orbit import UP_AXES
 from gaussedit.errors import GaussEditError
+from gaussedit.scene.up_axis import UP_CHOICES
 from gaussedit.ui import DEFAULT_UP
 
 
@@ -33,8 +33,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="folder for runs (DIR/runs/run-NNNN) and saved scenes (default ./gaussedit-ui)")  # fmt: skip
     p.add_argument("--allow", action="append", default=[], metavar="DIR",
                    help="another folder the page may read pipelines/concepts from and save to (repeatable)")  # fmt: skip
-    p.add_argument("--up", choices=UP_AXES, default=DEFAULT_UP,
-                   help=f"the scene's up axis: the viewer's up direction (default {DEFAULT_UP})")  # fmt: skip
+    p.add_argument("--up", choices=UP_CHOICES, default=DEFAULT_UP,
+                   help="the scene's up axis, for the viewer and every run (default auto: the scene's cameras, else "
+                   "estimated from the scene)")  # fmt: skip
     p.add_argument("--roi", metavar="SPEC", help="starting ROI (box:..., sphere:..., obb:...); default: mid-scene")
     p.add_argument("--config", "-c", default="mock", metavar="PIPELINE", help="starting pipeline (default mock)")
     p.add_argument("--prompt", "-p", default="a red sphere", metavar="TEXT", help="starting prompt")

@@ -10,6 +10,6 @@
 Importing this package imports neither viser nor torch.
 """
 
-DEFAULT_UP = "+z"
-"""The scene's up axis when ``--up`` is not given (the demo scene's, and the orbit sampler's default). Up-axis
-detection, once it exists, replaces this default in :func:`gaussedit.cli.cmd_ui.run`."""
+DEFAULT_UP = "auto"
+"""``--up`` when not given: the scene's cameras, else an estimate from the scene
+(:func:`gaussedit.io.scene_source.detect_scene_up`), as ``gaussedit edit`` and ``render`` do."""

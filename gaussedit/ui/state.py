@@ -14,7 +14,7 @@ from __future__ import annotations
 import logging
 import os
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import torch
@@ -42,7 +42,8 @@ class UiConfig:
         workspace: the folder runs and saved scenes go to (``runs/run-NNNN``), created when missing.
         allow: further folders the browser may read from and save to (``--allow``).
         host, port: where the server listens; port 0 picks a free port.
-        up: the scene's up axis (one of ``gaussedit.cameras.orbit.UP_AXES``); sets the viewer's up direction.
+        up: the scene's up axis (one of ``gaussedit.cameras.orbit.UP_AXES``, or "auto": from the scene's cameras,
+            else estimated from the scene); sets the viewer's up direction and every run's ``--up``.
         roi: the starting ROI spec; None: the demo's cube, or a box around the middle of the scene.
         pipeline, prompt, category, iterations, preview_every, seed: the starting values of the edit form.
         overrides: ``--set KEY=VALUE`` items passed to every run.
@@ -180,6 +181,11 @@ class UiSession:
         roots += [(Path(a).expanduser().resolve().name or "folder", a, True) for a in config.allow]
         spec = config.roi or demo_roi
         roi = RoiModel.from_roi(parse_roi(spec)) if spec else RoiModel.around(scene)
+        from gaussedit.io.scene_source import detect_scene_up
+
+        up = detect_scene_up(scene_path if config.scene is not None else None, scene, override=config.up)
+        logger.info("up axis %s", up.describe())
+        config = replace(config, up=up.axis)  # resolved once: the viewer and every run use the same axis
         session = cls(config, scene, scene_path.resolve(), AllowedRoots(roots), workspace.resolve(), roi,
                       builtin_pipelines())  # fmt: skip
         session._means = scene.means.detach().to(torch.float64).cpu()
@@ -250,7 +256,7 @@ class UiSession:
             return EditJob(
                 scene=self.scene_path, pipeline=pipeline, roi=info.spec, prompt=form.prompt.strip(),
                 iterations=int(form.iterations), preview_every=int(form.preview_every), category=form.category,
-                concept=concept, seed=self.config.seed, overrides=tuple(self.config.overrides),
+                concept=concept, seed=self.config.seed, overrides=tuple(self.config.overrides), up=self.config.up,
             )  # fmt: skip
 
     def run(self, form: EditForm) -> str:

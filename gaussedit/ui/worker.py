@@ -65,6 +65,7 @@ class EditJob:
         concept: a concept file (``concept.path``, server path), or None.
         seed: ``--seed``; None: the pipeline's.
         overrides: further ``--set KEY=VALUE`` items (``gaussedit ui --set``), applied before the editor's own.
+        up: ``--up`` (the viewer's up axis), unless an override sets an ``up_axis`` itself; None: the edit's own.
     """
 
     scene: Path
@@ -77,6 +78,7 @@ class EditJob:
     concept: Path | None = None
     seed: int | None = None
     overrides: tuple[str, ...] = ()
+    up: str | None = None
 
     def __post_init__(self) -> None:
         if self.iterations < 1:
@@ -92,6 +94,8 @@ class EditJob:
                 "--iterations", str(self.iterations), "--out", os.fspath(out)]  # fmt: skip
         if self.seed is not None:
             args += ["--seed", str(self.seed)]
+        if self.up is not None and not any(".up_axis=" in item for item in self.overrides):
+            args.append(f"--up={self.up}")
         sets = list(self.overrides)
         if self.category.strip():
             sets.append(f"prompt.category={json.dumps(self.category.strip())}")
