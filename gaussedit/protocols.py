@@ -48,8 +48,9 @@ SCENE_CONTEXT_KEYS: dict[str, str] = {
     "iteration": "int: the 0-based iteration of the edit loop (for guidance terms with weight schedules)",
     "background_color": "(3,) float tensor in [0, 1]: the solid background behind the renders; local steps, and "
     "global steps without edit.scene_context (mocks)",
-    "background_images": "(B, H, W, 3) float tensor in [0, 1]: global steps with edit.scene_context: renders of "
-    "the untouched Gaussians alone from the same cameras (mocks)",
+    "background_images": "(B, H, W, 3) float tensor in [0, 1]: global steps with edit.scene_context, for a "
+    "guidance or model whose context_keys name it: renders of the untouched Gaussians alone from the same cameras "
+    "(mocks)",
     "background_depths": "(B, H, W, 1) float tensor: their expected depth, 0 where they cover under half a pixel "
     "(mocks)",
 }
@@ -58,10 +59,15 @@ SCENE_CONTEXT_KEYS: dict[str, str] = {
 The first four are the **scene frame**, present on every step: camera-conditioned models use it to express the
 cameras relative to the object (e.g. an MVDream plugin measures azimuth and elevation around ``object_center``
 with ``up_axis`` as up). The ``background_*`` keys are scene facts for the mock denoisers, which composite their
-target over them; real models ignore them. Per-sample tensors keep the batch size B (classifier-free guidance
+target over them; they are rendered only for a guidance (or model) that names them in ``context_keys``
+(:data:`RENDERED_CONTEXT_KEYS`). Per-sample tensors keep the batch size B (classifier-free guidance
 doubles the denoiser's batch; a model that uses them tiles them). Consumers must skip keys they do not know and
 must not assume every value is a tensor (``up_axis`` is a string).
 """
+
+RENDERED_CONTEXT_KEYS = ("background_images", "background_depths")
+"""Context keys that cost a render (of the untouched Gaussians, no grad) on every global step: given only to a
+guidance or model that asks for them in its ``context_keys``."""
 
 
 @runtime_checkable
@@ -136,6 +142,10 @@ class Guidance(Protocol):
         frames: optional (read with ``getattr(guidance, "frames", 1)``): the number of consecutive images that
             form one sample of the underlying model (MVDream: 4 views of one object); the engine refuses a batch
             size that is not a multiple of it.
+        context_keys: optional (read with ``getattr(guidance, "context_keys", ())``): the costly context keys the
+            guidance reads (:data:`RENDERED_CONTEXT_KEYS`); the engine renders the untouched Gaussians for a
+            global step only when its guidance names one. The scene frame and ``background_color`` are always
+            passed.
     """
 
     multiview: bool
@@ -255,6 +265,8 @@ class DiffusionModel:
         fingerprint: identifies the base weights (e.g. a hash of the export's files); concepts record it.
         concepts: the model's :class:`ConceptSupport`, or None when it takes no concept tokens.
         concept: the concept applied to this instance (None for a base model).
+        context_keys: the costly context keys the denoiser reads (:data:`RENDERED_CONTEXT_KEYS`; the mocks that
+            composite over the untouched scene); empty for real models, which then cost no extra render.
     """
 
     denoiser: Denoiser
@@ -269,6 +281,7 @@ class DiffusionModel:
     fingerprint: str = ""
     concepts: ConceptSupport | None = field(default=None, repr=False)
     concept: "Concept | None" = field(default=None, repr=False)
+    context_keys: tuple[str, ...] = ()
 
     def with_concept(self, concept: "Concept") -> "DiffusionModel":
         """A new model that understands ``concept.token`` (see :class:`ConceptSupport`).

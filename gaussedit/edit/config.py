@@ -247,10 +247,10 @@ class EditConfig:
         timesteps: the piecewise SDS timestep range.
         regularizer: when the category-guided regulariser is used (if the pipeline has one).
         views: camera placement for local and global steps.
-        scene_context: on global steps, render the untouched Gaussians G_n alone from the same cameras (no grad)
-            and pass them with their depth to the guidance as ``background_images``/``background_depths``
-            (the mock denoisers composite their target over them; real models ignore them, so pipelines with
-            real models can set false to save that render).
+        scene_context: on global steps of a guidance that asks for them (its ``context_keys``; the mock
+            denoisers do, real models do not), render the untouched Gaussians G_n alone from the same cameras (no
+            grad) and pass them with their depth as ``background_images``/``background_depths``; false never
+            renders them.
         checkpoint_every: write a checkpoint every K iterations (0: only at the end and on Ctrl-C).
         keep_checkpoints: how many of the newest checkpoints to keep.
         log_every: log a line every N iterations when no progress bar is shown.

@@ -59,6 +59,7 @@ from gaussedit.edit.run_folder import AFTER_FILE, BEFORE_FILE, REPORT_FILE, SCEN
 from gaussedit.edit.schedule import STREAM_INIT, iteration_generator, make_generator, plan_step
 from gaussedit.edit.views import check_view_setup, sampler_up_axis, step_views
 from gaussedit.errors import ConfigError, GaussEditError, PluginError
+from gaussedit.protocols import RENDERED_CONTEXT_KEYS
 from gaussedit.refine.stage import RefineStage
 from gaussedit.registry import BuildContext, Registry
 from gaussedit.registry.hooks_config import hook_settings, run_hook_manager
@@ -390,11 +391,14 @@ class EditEngine:
             cams = cams.resized(width, height)
         return cams
 
-    def context_for(self, mode: str, cameras: Cameras) -> dict[str, Any]:
-        """Scene facts for the guidance: the ROI, plus the background colour (local) or renders of G_n alone from
-        the same cameras with their expected depth (global; depth 0 where G_n covers under half a pixel)."""
+    def context_for(self, mode: str, cameras: Cameras, guidance: Any = None) -> dict[str, Any]:
+        """Scene facts for ``guidance``: the ROI, plus the background colour (local, or a guidance that does not
+        ask for more) or renders of G_n alone from the same cameras with their expected depth (global steps of a
+        guidance whose ``context_keys`` name them, or of any when ``guidance`` is None; depth 0 where G_n covers
+        under half a pixel)."""
         context: dict[str, Any] = dict(self._roi_tensors)
-        if mode == "local" or not self.config.edit.scene_context:
+        asks = guidance is None or bool(set(getattr(guidance, "context_keys", ())) & set(RENDERED_CONTEXT_KEYS))
+        if mode == "local" or not self.config.edit.scene_context or not asks:
             context["background_color"] = self.background
             return context
         with torch.no_grad():
@@ -416,7 +420,7 @@ class EditEngine:
             prompt = self.prompts.for_step(plan.mode, plan.guidance)
             cameras = self.cameras_for(plan.mode, generator, plan.guidance)
         with t("loop_context"):
-            context = self.context_for(plan.mode, cameras) | {"iteration": i}
+            context = self.context_for(plan.mode, cameras, guidance) | {"iteration": i}
         with t("loop_render"):
             parts = [self._edit_act()] if plan.mode == "local" else [self._untouched_act, self._edit_act()]
             renders, _ = self.rasterize(parts, cameras)

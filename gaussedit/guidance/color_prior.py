@@ -86,6 +86,7 @@ class ColorPrior:
 
     multiview = False
     frames = 1
+    context_keys = ("background_images",)
 
     def __init__(self, config: ColorPriorConfig | None = None) -> None:
         self.config = config or ColorPriorConfig()

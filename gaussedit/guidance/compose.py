@@ -149,6 +149,7 @@ class ComposeGuidance:
         self.terms = list(terms)
         self.where = where
         self.multiview = any(bool(getattr(t.guidance, "multiview", False)) for t in terms)
+        self.context_keys = tuple(dict.fromkeys(k for t in terms for k in getattr(t.guidance, "context_keys", ())))
         frames = [frames_of(t.guidance) for t in terms]
         self.frames = max(frames)
         if any(self.frames % f for f in frames):

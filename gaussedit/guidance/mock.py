@@ -53,7 +53,7 @@ from gaussedit.guidance.mock_vocab import (
     MockTextEncoder,
     parse_prompt,
 )
-from gaussedit.protocols import DiffusionModel, Renderer
+from gaussedit.protocols import RENDERED_CONTEXT_KEYS, DiffusionModel, Renderer
 from gaussedit.registry.spec import BuildContext, ComponentSpec
 from gaussedit.samplers.schedule import STABLE_DIFFUSION_SCHEDULE, NoiseSchedule
 
@@ -208,6 +208,7 @@ def build_shape_model(
         multiview=name == "mock-multiview",
         name=name,
         frames=int(config.frames),
+        context_keys=RENDERED_CONTEXT_KEYS,  # the target is composited over the untouched scene
     )
 
 

@@ -294,6 +294,7 @@ class ScoreDistillation:
         self.config = config or SDSConfig()
         self.schedule = schedule_for(model)
         self.multiview = bool(model.multiview)
+        self.context_keys = tuple(getattr(model, "context_keys", ()))
         self.frames = int(getattr(model, "frames", 1))
         if self.frames < 1:
             raise ConfigError(f"model {model.name!r} declares frames = {self.frames}; it must be at least 1")

@@ -89,6 +89,7 @@ class ContextSpy:
 
     def __init__(self, inner) -> None:
         self.inner, self.multiview, self.seen = inner, getattr(inner, "multiview", False), []
+        self.context_keys = getattr(inner, "context_keys", ())
 
     def __call__(self, images, prompt, cameras, *, timestep_range, generator, context=None):
         bg = context.get("background_images")
@@ -212,3 +213,33 @@ def test_densify_changes_the_count_and_keeps_running(small_scene, tiny_config):
     assert small_scene.n_object < len(result.edited) <= 400
     assert result.report["counts"]["edited_final"] == len(result.edited)
     assert len(result.scene) == small_scene.n_ground + len(result.edited)
+
+
+@pytest.mark.parametrize("model, asks", [("mock-shape", True), ("mock-random", False)])
+def test_the_untouched_scene_is_rendered_as_context_only_for_a_guidance_that_asks(small_scene, tiny_config, model,
+                                                                                   asks):
+    """A global step renders G_n alone (no grad, RGB+ED) only when the guidance's context_keys name it."""
+    from gaussedit.edit import EditEngine
+
+    params = ["guidance.model_params={resolution = [32, 32]}"] if model == "mock-random" else []
+    cfg = tiny_config(f"guidance.model={model!r}", *params, "edit.p_local=0.0", iterations=3)
+    engine = EditEngine(small_scene.gaussians, cfg)
+    assert ("background_images" in engine.guidance.context_keys) is asks
+    modes = []
+    rasterize = engine.rasterize
+
+    def counting(parts, cameras, **kw):
+        modes.append(kw.get("render_mode", "RGB"))
+        return rasterize(parts, cameras, **kw)
+
+    engine.rasterize = counting
+    seen = []
+    guidance = engine.guidance
+    engine.guidance = lambda images, prompt, cameras, **kw: seen.append(sorted(kw["context"])) or guidance(
+        images, prompt, cameras, **kw
+    )
+    engine.guidance.context_keys = guidance.context_keys
+    for i in range(3):
+        engine.iteration(i)
+    assert modes.count("RGB+ED") == (3 if asks else 0) and modes.count("RGB") == 3
+    assert all(("background_images" in keys) is asks and ("background_color" in keys) is not asks for keys in seen)
