@@ -295,7 +295,12 @@ class Gaussians:
         return self.means.min(dim=0).values, self.means.max(dim=0).values
 
     def equal(self, other: "Gaussians") -> bool:
-        """True when every field and extra is bit-for-bit identical (NaNs compare equal to themselves)."""
+        """True when every field and extra is bit-for-bit identical.
+
+        Compares the six tensors (shape, dtype and raw bytes, on any device) and the extras (the same keys, and
+        for each the same shape, dtype and bytes). Bitwise means that a NaN equals a NaN with the same payload and
+        sign only, and that -0.0 differs from 0.0.
+        """
         if len(self) != len(other) or self.extras.keys() != other.extras.keys():
             return False
         for f in fields(self):
@@ -308,6 +313,7 @@ class Gaussians:
                 return False
         return all(
             self.extras[k].dtype == other.extras[k].dtype
+            and self.extras[k].shape == other.extras[k].shape
             and self.extras[k].tobytes() == other.extras[k].tobytes()
             for k in self.extras
         )

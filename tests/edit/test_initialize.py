@@ -215,14 +215,24 @@ def test_disabled_initialization_is_the_ablation():
 
 def test_untouched_bit_identical_including_nan_payloads():
     gs = scene(1500)
+    roi = parse_roi("obb:0,0,0,1,1,1,0.9,0.1,0.2,0.3")
     gs.sh_rest[0, 0, 0] = -0.0
-    split = split_scene(gs, parse_roi("obb:0,0,0,1,1,1,0.9,0.1,0.2,0.3"))
+    out = split_scene(gs, roi).outside_indices[:4]  # NaNs outside the box (the split looks at means only)
+    nans = np.array([0x7FC00001, 0x7FC00002, 0xFFC00003, 0x7F800001], dtype=np.uint32)  # payloads, -NaN, sNaN
+    nan_t = torch.from_numpy(nans.view(np.float32))
+    gs.opacity_logits[out] = nan_t
+    gs.sh_rest[out, 1, 2] = nan_t.flip(0)
+    gs.log_scales[out[0], 1] = nan_t[1]
+    gs.extras["nx"][out.numpy()] = nans.view(np.float32)
+    split = split_scene(gs, roi)
     init = initialize_edit(split, InitConfig(num_points=50), torch.Generator().manual_seed(0))
     rows = split.outside_indices
+    assert int(torch.isnan(init.untouched.opacity_logits).sum()) == 4
     assert init.untouched.equal(gs.subset(rows))
     assert init.combined.subset(torch.arange(len(rows))).equal(gs.subset(rows))
-    for name, t in gs.tensors():  # original scene untouched too
-        assert torch.equal(getattr(init.combined, name)[: len(rows)], t[rows])
+    for name, t in gs.tensors():  # original scene untouched too, bit for bit (torch.equal says NaN != NaN)
+        got = getattr(init.combined, name)[: len(rows)].contiguous().view(torch.int32)
+        assert torch.equal(got, t[rows].contiguous().view(torch.int32)), name
 
 
 @pytest.mark.parametrize(

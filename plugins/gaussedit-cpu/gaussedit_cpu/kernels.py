@@ -17,6 +17,26 @@ gsplat's ``rasterize_to_pixels`` forward and backward: the skip rules (power < 0
 ``exp`` is :func:`fast_exp` (a branch-free polynomial within 2 ulp of the correctly rounded value), because
 libm's ``expf`` does not vectorize; the backward pass evaluates the same expression, so both passes make the
 same decisions for every pixel.
+
+Same bits however the code was compiled: no kernel here (nor in :mod:`gaussedit_cpu.projection`) allows a
+fast-math flag: no reassociation, no contraction into FMA (LLVM fuses a multiply and an add only when the IR
+allows it, and none does), no ``nsz``/``arcp``/``afn``. The parallel loops have no cross-iteration reduction
+(a tile, or a Gaussian in the projection, belongs to one iteration; :func:`reduce_slots` adds the slots on
+one thread in list order), so neither the thread count nor the schedule changes a result. This matters
+because numba compiles a called ``@njit`` function twice: once on its own, and once more as a copy linked
+into each caller's LLVM module and optimised again with it, and that copy is what the caller's cache entry
+holds. A process that compiles the kernels calls the stand-alone version (the JIT resolves the
+``linkonce_odr`` symbol to the first definition it loaded); a process that loads ``rasterize_bwd`` from the
+cache runs the caller's copy. The gradient sums used to allow ``reassoc`` so that they vectorized, and the
+two LLVM optimisations of the same source chose different summation orders: the means2d and conic
+gradients (hence the mean, quaternion and scale gradients) differed in the last bits between a cold-cache
+and a warm-cache process, so "same seed, same bytes" held only after ``python -m gaussedit_cpu.warmup``.
+(The CPU target is not the cause: numba's cache index is keyed by the host CPU name and features, so a
+cache is only ever loaded on the kind of CPU that wrote it.) The sums are now exact float32 arithmetic in an
+order fixed by the block size: an elementwise loop stores every lane's terms, and :func:`_column_sum` adds
+the rows of 8 lanes as vectors (:func:`_row_add`, one IEEE addition per lane, which no compiler may
+reorder), then the lanes in a fixed tree (:func:`_row_sum`). tests/e2e/test_numba_cache_determinism.py
+compares the bytes of an edit run with an empty cache and with a warm one.
 """
 
 from __future__ import annotations
@@ -26,7 +46,7 @@ import math
 import numpy as np
 from llvmlite import ir
 from numba import njit, prange, types
-from numba.extending import intrinsic
+from numba.extending import intrinsic, models, register_model
 
 F32 = np.float32
 ZERO = F32(0.0)
@@ -319,7 +339,9 @@ FW_FIELDS = 7  # then channels k >= 1 at FW_ACC + k * LANES
 BW_X, BW_Y, BW_LAST, BW_T, BW_TFIN, BW_VA, BW_OK, BW_TNOW, BW_RA, BW_FAC, BW_VIS, BW_VAL = (
     _off(k) for k in range(12)
 )
-BW_FIELDS = 12  # then per channel k: colour gradient at field BW_FIELDS + 2 k, colour behind at + 1
+# per-lane gradient terms of the current Gaussian, summed by _column_sum
+BW_SMX, BW_SMY, BW_SA, BW_SB, BW_SC, BW_SOP, BW_SC0, BW_SC1, BW_SC2 = (_off(12 + k) for k in range(9))
+BW_FIELDS = 21  # then per channel k: colour gradient at field BW_FIELDS + 2 k, colour behind at + 1
 BW_G0, BW_B0, BW_G1, BW_B1, BW_G2, BW_B2 = (_off(BW_FIELDS + k) for k in range(6))
 
 
@@ -427,23 +449,110 @@ def rasterize_fwd(
                     out_color[cam, y0 + r, x0 + j, k] = st[FW_ACC + np.uint64(k * LANES) + p]
 
 
-@njit(cache=True, fastmath={"reassoc", "nsz"})
+class _Row(types.Type):
+    """numba type of one row of 8 float32 lanes held in a vector register (LLVM ``<8 x float>``)."""
+
+    def __init__(self) -> None:
+        super().__init__(name="Row8xf32")
+
+
+ROW_T = _Row()
+_ROW_IR = ir.VectorType(ir.FloatType(), HALF_TILE)
+
+
+@register_model(_Row)
+class _RowModel(models.PrimitiveModel):
+    def __init__(self, dmm, fe_type):
+        super().__init__(dmm, fe_type, _ROW_IR)
+
+
+@intrinsic
+def _row_load(typingctx, arr, idx):
+    """The lanes ``arr[idx : idx + 8]`` of a float32 array as one row vector (an unaligned vector load)."""
+    if not (isinstance(arr, types.Array) and arr.dtype == types.float32 and isinstance(idx, types.Integer)):
+        return None
+
+    def codegen(context, builder, sig, args):
+        ary = context.make_array(sig.args[0])(context, builder, args[0])
+        ptr = builder.gep(ary.data, [args[1]])
+        return builder.load(builder.bitcast(ptr, _ROW_IR.as_pointer()), align=4)
+
+    return ROW_T(arr, idx), codegen
+
+
+@intrinsic
+def _row_add(typingctx, x, y):
+    """Lane-wise float32 sum of two row vectors (eight IEEE additions, nothing reordered)."""
+    if x != ROW_T or y != ROW_T:
+        return None
+
+    def codegen(context, builder, sig, args):
+        return builder.fadd(args[0], args[1])
+
+    return ROW_T(x, y), codegen
+
+
+@intrinsic
+def _row_sum(typingctx, x):
+    """The lanes of a row vector added in the fixed order ((l0 + l4) + (l2 + l6)) + ((l1 + l5) + (l3 + l7))."""
+    if x != ROW_T:
+        return None
+
+    def codegen(context, builder, sig, args):
+        i32 = ir.IntType(32)
+
+        def pick(v, lanes):
+            return builder.shuffle_vector(v, v, ir.Constant(ir.VectorType(i32, len(lanes)), lanes))
+
+        v = args[0]
+        s4 = builder.fadd(pick(v, [0, 1, 2, 3]), pick(v, [4, 5, 6, 7]))
+        s2 = builder.fadd(pick(s4, [0, 1]), pick(s4, [2, 3]))
+        first = builder.extract_element(s2, ir.Constant(i32, 0))
+        return builder.fadd(first, builder.extract_element(s2, ir.Constant(i32, 1)))
+
+    return types.float32(x), codegen
+
+
+@njit(cache=True, inline="always")
+def _column_sum(st, f, n):
+    """Sum of ``st[f : f + n]`` (n a positive multiple of 8) in an order fixed by n alone.
+
+    The rows of 8 lanes are added one after the other, as vectors kept in a register (lane l sums lanes
+    l, l + 8, l + 16, ... from the first row on), then the 8 lane totals by :func:`_row_sum`. These are
+    ordinary float32 additions that no compiler may reorder: the same bits whatever compiled the code.
+    """
+    acc = _row_load(st, f)
+    for r in range(1, np.int64(n) // HALF_TILE):
+        acc = _row_add(acc, _row_load(st, f + np.uint64(r * HALF_TILE)))
+    return _row_sum(acc)
+
+
+@njit(cache=True, inline="always")
+def _geometry_terms(st, q, op, mx, my, a, b, c, v_al):
+    """Lane q's terms of d loss / d (mean x, mean y, conic a, b, c, opacity), into the BW_SMX..BW_SOP fields."""
+    dx = mx - st[BW_X + q]
+    dy = my - st[BW_Y + q]
+    vis = st[BW_VIS + q]
+    live = (st[BW_OK + q] > ZERO) & (op * vis <= ALPHA_MAX)
+    v_al = v_al if live else ZERO
+    v_sig = -op * vis * v_al
+    st[BW_SMX + q] = v_sig * (a * dx + b * dy)
+    st[BW_SMY + q] = v_sig * (b * dx + c * dy)
+    st[BW_SA + q] = HALF * v_sig * dx * dx
+    st[BW_SB + q] = v_sig * dx * dy
+    st[BW_SC + q] = HALF * v_sig * dy * dy
+    st[BW_SOP + q] = vis * v_al
+
+
+@njit(cache=True)
 def _bwd_sums_rgb(st, lo, n, mx, my, a, b, c, op, c0, c1, c2):
     """Gradient sums of one Gaussian over lanes [lo, lo + n) after pass A, for three channels.
 
     Updates the colours behind the lanes and returns d loss / d (mean x, mean y, conic a, b, c, opacity,
-    colour 0, 1, 2) summed over the lanes. Reassociation is allowed here only: it reorders gradient sums so
-    that they vectorize, while the alpha and transmittance decisions stay in the exact kernel.
+    colour 0, 1, 2) summed over the lanes. The per-lane terms are written to the ``BW_S*`` fields by one
+    elementwise (vectorized) loop and summed by :func:`_column_sum`: nothing is reassociated (see the module
+    docstring).
     """
-    s_mx = ZERO
-    s_my = ZERO
-    s_a = ZERO
-    s_b = ZERO
-    s_c = ZERO
-    s_op = ZERO
-    s_c0 = ZERO
-    s_c1 = ZERO
-    s_c2 = ZERO
     for j in range(n):
         q = lo + j
         fac = st[BW_FAC + q]
@@ -452,9 +561,9 @@ def _bwd_sums_rgb(st, lo, n, mx, my, a, b, c, op, c0, c1, c2):
         g0 = st[BW_G0 + q]
         g1 = st[BW_G1 + q]
         g2 = st[BW_G2 + q]
-        s_c0 += fac * g0
-        s_c1 += fac * g1
-        s_c2 += fac * g2
+        st[BW_SC0 + q] = fac * g0
+        st[BW_SC1 + q] = fac * g1
+        st[BW_SC2 + q] = fac * g2
         v_al = st[BW_TFIN + q] * ra * st[BW_VA + q]
         v_al += (c0 * t_now - st[BW_B0 + q] * ra) * g0
         v_al += (c1 * t_now - st[BW_B1 + q] * ra) * g1
@@ -462,25 +571,18 @@ def _bwd_sums_rgb(st, lo, n, mx, my, a, b, c, op, c0, c1, c2):
         st[BW_B0 + q] += c0 * fac
         st[BW_B1 + q] += c1 * fac
         st[BW_B2 + q] += c2 * fac
-        dx = mx - st[BW_X + q]
-        dy = my - st[BW_Y + q]
-        vis = st[BW_VIS + q]
-        live = (st[BW_OK + q] > ZERO) & (op * vis <= ALPHA_MAX)
-        v_al = v_al if live else ZERO
-        v_sig = -op * vis * v_al
-        s_mx += v_sig * (a * dx + b * dy)
-        s_my += v_sig * (b * dx + c * dy)
-        s_a += HALF * v_sig * dx * dx
-        s_b += v_sig * dx * dy
-        s_c += HALF * v_sig * dy * dy
-        s_op += vis * v_al
-    return s_mx, s_my, s_a, s_b, s_c, s_op, s_c0, s_c1, s_c2
+        _geometry_terms(st, q, op, mx, my, a, b, c, v_al)
+    return (
+        _column_sum(st, BW_SMX + lo, n), _column_sum(st, BW_SMY + lo, n), _column_sum(st, BW_SA + lo, n),
+        _column_sum(st, BW_SB + lo, n), _column_sum(st, BW_SC + lo, n), _column_sum(st, BW_SOP + lo, n),
+        _column_sum(st, BW_SC0 + lo, n), _column_sum(st, BW_SC1 + lo, n), _column_sum(st, BW_SC2 + lo, n),
+    )  # fmt: skip
 
 
-@njit(cache=True, fastmath={"reassoc", "nsz"})
+@njit(cache=True)
 def _bwd_sums(st, lo, n, mx, my, a, b, c, op, colors, g, slots, i):
     """:func:`_bwd_sums_rgb` for any number of channels: adds the colour gradients to ``slots[i, 6:]`` and
-    returns the six geometric sums."""
+    returns the six geometric sums (the same fixed summation order)."""
     n_dims = colors.shape[1]
     for j in range(n):
         q = lo + j
@@ -489,36 +591,21 @@ def _bwd_sums(st, lo, n, mx, my, a, b, c, op, colors, g, slots, i):
         ck = colors[g, k]
         og = np.uint64((BW_FIELDS + 2 * k) * LANES)
         ob = og + np.uint64(LANES)
-        s_col = ZERO
         for j in range(n):
             q = lo + j
             vk = st[og + q]
             fac = st[BW_FAC + q]
-            s_col += fac * vk
+            st[BW_SC0 + q] = fac * vk
             st[BW_VAL + q] += (ck * st[BW_TNOW + q] - st[ob + q] * st[BW_RA + q]) * vk
             st[ob + q] += ck * fac
-        slots[i, 6 + k] += s_col
-    s_mx = ZERO
-    s_my = ZERO
-    s_a = ZERO
-    s_b = ZERO
-    s_c = ZERO
-    s_op = ZERO
+        slots[i, 6 + k] += _column_sum(st, BW_SC0 + lo, n)
     for j in range(n):
         q = lo + j
-        dx = mx - st[BW_X + q]
-        dy = my - st[BW_Y + q]
-        vis = st[BW_VIS + q]
-        live = (st[BW_OK + q] > ZERO) & (op * vis <= ALPHA_MAX)
-        v_al = st[BW_VAL + q] if live else ZERO
-        v_sig = -op * vis * v_al
-        s_mx += v_sig * (a * dx + b * dy)
-        s_my += v_sig * (b * dx + c * dy)
-        s_a += HALF * v_sig * dx * dx
-        s_b += v_sig * dx * dy
-        s_c += HALF * v_sig * dy * dy
-        s_op += vis * v_al
-    return s_mx, s_my, s_a, s_b, s_c, s_op
+        _geometry_terms(st, q, op, mx, my, a, b, c, st[BW_VAL + q])
+    return (
+        _column_sum(st, BW_SMX + lo, n), _column_sum(st, BW_SMY + lo, n), _column_sum(st, BW_SA + lo, n),
+        _column_sum(st, BW_SB + lo, n), _column_sum(st, BW_SC + lo, n), _column_sum(st, BW_SOP + lo, n),
+    )  # fmt: skip
 
 
 @njit(parallel=True, cache=True)
@@ -531,7 +618,8 @@ def rasterize_bwd(
     Per pixel this is gsplat's backward: the transmittance is recovered by dividing by (1 - alpha) and the
     colour behind each Gaussian is accumulated on the way. Pass A (alphas, skip decisions, transmittance) is
     exact float arithmetic identical to the forward pass; the gradient sums run in :func:`_bwd_sums_rgb` /
-    :func:`_bwd_sums`. Rows where every pixel's last contribution lies in front of the Gaussian are skipped.
+    :func:`_bwd_sums`, in a fixed order (:func:`_column_sum`). Rows where every pixel's last contribution lies
+    in front of the Gaussian are skipped.
 
     Args:
         offsets ... tiles_x: as :func:`rasterize_fwd`.

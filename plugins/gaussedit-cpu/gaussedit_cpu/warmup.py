@@ -3,10 +3,11 @@
 ``python -m gaussedit_cpu.warmup`` (run by ``make setup``) renders a tiny scene forward and backward in each
 render mode with plain colours and SH. Afterwards every process loads the same cached machine code.
 
-Why it matters: with numba 0.68 a kernel compiled in the running process and the same kernel loaded from the
-cache can round differently in the last bits (the cached object is not the in-process one), so a process that
-compiles the kernels would not reproduce the bytes of processes that load them. Warming the cache right after
-installation makes "same seed, same output bytes" hold from the first run on.
+This is a start-up speed measure only: compiling every kernel takes tens of seconds, loading them from the
+cache well under one. It is not needed for correctness: a kernel compiled in the running process and the same
+kernel loaded from the cache give the same bits (no fast-math flags, fixed summation orders; the module
+docstring of :mod:`gaussedit_cpu.kernels` explains why they once did not), which
+tests/e2e/test_numba_cache_determinism.py checks with an empty and a warm cache.
 """
 
 from __future__ import annotations

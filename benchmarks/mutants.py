@@ -1,0 +1,256 @@
+"""Mutation check: each curated bug, put into a temporary copy of the repository, must make a test fail.
+
+    .venv/bin/python benchmarks/mutants.py                    # every mutant (about 6 minutes on 2 busy cores)
+    .venv/bin/python benchmarks/mutants.py --list             # the mutants and the test files that must catch them
+    .venv/bin/python benchmarks/mutants.py sh-l2-sign render-camera-0   # some of them
+
+The working tree (tracked files and untracked ones git does not ignore, as they are now) is copied to a temporary
+folder; the copy is imported instead of the editable install (PYTHONPATH holds the copy and its plugin folders,
+pytest runs in the copy, and a sanity check prints where ``gaussedit`` and ``gaussedit_cpu`` were imported from);
+the unmutated copy must pass every test file named below. Then each mutant's edits are applied (every original
+snippet must occur exactly once), its test files run with ``pytest -x``, and the file is restored, modification
+time included, so that numba's cache of the unmutated kernels stays valid (a mutant of numba code gets an empty
+cache of its own). A mutant is caught when pytest reports a failure. The table at the end lists every mutant;
+the exit status is 0 only when every mutant was caught.
+
+The list holds the seven bugs of issue 16 (four the suite caught from the start, three it did not) and a few more.
+This script prints its results; it is not part of the test suite (it runs the suite, many times).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+PLUGIN_DIRS = ("plugins/gaussedit-cpu", "plugins/gaussedit-gsplat", "plugins/gaussedit-onnx")
+NUMBA_FILES = ("plugins/gaussedit-cpu/gaussedit_cpu/",)
+
+
+@dataclass(frozen=True)
+class Mutant:
+    name: str
+    what: str
+    path: str
+    edits: tuple[tuple[str, str], ...]  # (original snippet, replacement); each original must occur exactly once
+    tests: tuple[str, ...]  # test files that must catch it
+
+
+KERNELS = "plugins/gaussedit-cpu/gaussedit_cpu/kernels.py"
+CPU_VS_TORCH = "tests/render/test_render_cpu_vs_torch.py"
+
+MUTANTS = (
+    # ---- issue 16: caught from the start
+    Mutant("bwd-sign", "rasterizer backward: sign of d alpha / d sigma flipped", KERNELS,
+           (("    v_sig = -op * vis * v_al\n", "    v_sig = op * vis * v_al\n"),), (CPU_VS_TORCH,)),
+    Mutant("obb-transposed", "oriented box: rotation transposed in contains()", "gaussedit/edit/roi.py",
+           (("local = (p - self._center.to(p.device)) @ self._rotation.to(p.device)",
+             "local = (p - self._center.to(p.device)) @ self._rotation.T.to(p.device)"),),
+           ("tests/edit/test_roi.py",)),
+    Mutant("fps-first-k", "farthest point sampling returns the first k points", "gaussedit/edit/initialize.py",
+           (("idx = fpsample.bucket_fps_kdline_sampling(pc, int(k), h=bucket_height(n), start_idx=int(start_index))",
+             "idx = np.arange(int(k))"),),
+           ("tests/edit/test_initialize.py",)),
+    Mutant("seed-per-process", "iteration seeds depend on the process (str hash)", "gaussedit/edit/schedule.py",
+           (("np.random.SeedSequence([seed & 0xFFFFFFFFFFFFFFFF, *keys])",
+             'np.random.SeedSequence([seed & 0xFFFFFFFFFFFFFFFF, *keys, hash("gaussedit") & 0xFFFF])'),),
+           ("tests/e2e/test_resume.py",)),
+    # ---- issue 16: survived the old suite
+    Mutant("sh-l2-sign", "SH basis Y_2^-1 sign flipped", "gaussedit/render/sh.py",
+           (("            -SH_C2[0] * y * z,\n", "            SH_C2[0] * y * z,\n"),),
+           ("tests/render/test_sh_values.py",)),
+    Mutant("equal-ignores-fields", "Gaussians.equal ignores sh_rest, opacity_logits and the extras",
+           "gaussedit/scene/gaussians.py",
+           (('        if len(self) != len(other) or self.extras.keys() != other.extras.keys():\n',
+             '        if len(self) != len(other):\n'),
+            ('if f.name == "extras":', 'if f.name in ("extras", "sh_rest", "opacity_logits"):'),
+            ("return all(\n            self.extras[k].dtype", "return True or all(\n            self.extras[k].dtype")),
+           ("tests/core/test_gaussians.py",)),
+    Mutant("render-camera-0", "gaussedit render draws camera 0 for every view", "gaussedit/cli/cmd_render.py",
+           (("render_gaussians(renderer, scene, cams[i],", "render_gaussians(renderer, scene, cams[0],"),),
+           ("tests/cli/test_render_views.py",)),
+    # ---- more
+    Mutant("sh-l3-sign", "SH basis Y_3^-2 sign flipped", "gaussedit/render/sh.py",
+           (("            SH_C3[1] * x * y * z,\n", "            -SH_C3[1] * x * y * z,\n"),),
+           ("tests/render/test_sh_values.py",)),
+    Mutant("equal-not-bitwise", "Gaussians.equal compares values (NaN != NaN, -0.0 == 0.0)",
+           "gaussedit/scene/gaussians.py",
+           (("            if not torch.equal(_as_bytes(a), _as_bytes(b)):\n",
+             "            if not torch.equal(a.detach().cpu(), b.detach().cpu()):\n"),),
+           ("tests/core/test_gaussians.py",)),
+    Mutant("render-no-background", "gaussedit render ignores --background", "gaussedit/cli/cmd_render.py",
+           (("backgrounds=background[None].to(scene.dtype)", "backgrounds=None"),),
+           ("tests/cli/test_render_views.py",)),
+    Mutant("bwd-sum-last-row", "backward gradient sums skip the last row of a block", KERNELS,
+           (("for r in range(1, np.int64(n) // HALF_TILE):", "for r in range(1, np.int64(n) // HALF_TILE - 1):"),),
+           (CPU_VS_TORCH,)),
+    Mutant("bwd-sum-lane", "backward gradient sums count lane 6 twice and lane 7 never", KERNELS,
+           (("s4 = builder.fadd(pick(v, [0, 1, 2, 3]), pick(v, [4, 5, 6, 7]))",
+             "s4 = builder.fadd(pick(v, [0, 1, 2, 3]), pick(v, [4, 5, 6, 6]))"),),
+           (CPU_VS_TORCH,)),
+    Mutant("bwd-reassoc", "backward gradient sums compiled with fast-math again", KERNELS,
+           (('@njit(cache=True)\ndef _bwd_sums_rgb(', '@njit(cache=True, fastmath=True)\ndef _bwd_sums_rgb('),),
+           ("tests/e2e/test_numba_cache_determinism.py",)),
+)
+
+
+def copy_tree(dst: Path) -> None:
+    """The working tree as it is now (tracked files and untracked, non-ignored ones) into ``dst``, mtimes kept."""
+    listed = subprocess.run(
+        ["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
+        cwd=REPO, capture_output=True, check=True,
+    ).stdout.decode().split("\0")  # fmt: skip
+    for rel in filter(None, listed):
+        src = REPO / rel
+        if src.is_file():  # deleted in the working tree: not copied
+            target = dst / rel
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, target)
+
+
+def environment(copy: Path, numba_cache: Path) -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(copy), *(str(copy / d) for d in PLUGIN_DIRS)])
+    env["NUMBA_CACHE_DIR"] = str(numba_cache)
+    env["PYTHONDONTWRITEBYTECODE"] = "1"  # no .pyc in the copy: a mutant is never run from a stale one
+    env.pop("PYTEST_ADDOPTS", None)
+    env.pop("PYTHONHASHSEED", None)  # str hashes differ between processes, as they do by default
+    return env
+
+
+def check_imports(copy: Path, env: dict[str, str]) -> None:
+    code = "import gaussedit, gaussedit_cpu; print(gaussedit.__file__); print(gaussedit_cpu.__file__)"
+    out = subprocess.run([sys.executable, "-c", code], cwd=copy, env=env, capture_output=True, text=True, check=True)
+    paths = [Path(p).resolve() for p in out.stdout.split()]
+    print(f"# imports from the copy: {', '.join(str(p) for p in paths)}", flush=True)
+    for p in paths:
+        if copy.resolve() not in p.parents:
+            raise SystemExit(f"mutants: {p} is not inside the copy {copy}; the mutants would not be tested")
+
+
+def run_tests(copy: Path, env: dict[str, str], tests: tuple[str, ...], workers: int, timeout: float):
+    """(pytest exit code or None on timeout, seconds, the FAILED/ERROR lines of the summary)."""
+    cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "-n", str(workers), *tests]
+    start = time.monotonic()
+    try:
+        proc = subprocess.run(cmd, cwd=copy, env=env, capture_output=True, text=True, timeout=timeout, check=False)
+    except subprocess.TimeoutExpired:
+        return None, time.monotonic() - start, []
+    failed = [line for line in proc.stdout.splitlines() if re.match(r"(FAILED|ERROR) ", line)]
+    if proc.returncode not in (0, 1):
+        failed = failed or proc.stdout.strip().splitlines()[-3:] + proc.stderr.strip().splitlines()[-3:]
+    return proc.returncode, time.monotonic() - start, failed
+
+
+def apply(copy: Path, mutant: Mutant) -> tuple[bytes, int] | str:
+    """Apply the mutant's edits; returns the original bytes and mtime, or why it could not be applied."""
+    path = copy / mutant.path
+    if not path.is_file():
+        return f"{mutant.path} not found"
+    original = path.read_bytes()
+    mtime = path.stat().st_mtime_ns
+    text = original.decode()
+    for old, new in mutant.edits:
+        count = text.count(old)
+        if count != 1:
+            return f"snippet found {count} times in {mutant.path}: {old.strip()[:60]!r}"
+        text = text.replace(old, new)
+    path.write_text(text)
+    return original, mtime
+
+
+def restore(copy: Path, mutant: Mutant, saved: tuple[bytes, int]) -> None:
+    path = copy / mutant.path
+    path.write_bytes(saved[0])
+    os.utime(path, ns=(saved[1], saved[1]))  # numba's cache index is keyed by (mtime, size)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("names", nargs="*", help="mutants to run (default: all)")
+    parser.add_argument("--list", action="store_true", help="list the mutants and exit")
+    parser.add_argument("--workers", type=int, default=0, help="pytest-xdist workers per run (default 0: in process)")
+    parser.add_argument("--timeout", type=float, default=900.0, help="seconds per pytest run (default 900)")
+    parser.add_argument("--keep", action="store_true", help="keep the temporary copy")
+    args = parser.parse_args(argv)
+    known = {m.name: m for m in MUTANTS}
+    unknown = [n for n in args.names if n not in known]
+    if unknown:
+        parser.error(f"unknown mutant(s) {', '.join(unknown)}; known: {', '.join(known)}")
+    chosen = [known[n] for n in args.names] if args.names else list(MUTANTS)
+    if args.list:
+        for m in chosen:
+            print(f"{m.name:22} {m.path:44} {m.what}\n{'':22} caught by: {', '.join(m.tests)}")
+        return 0
+
+    tmp = Path(tempfile.mkdtemp(prefix="gaussedit-mutants-"))
+    copy = tmp / "repo"
+    try:
+        copy_tree(copy)
+        shared = REPO.parent / "shared"
+        if shared.is_dir():  # tests find their real data files at <repo>/../shared/data
+            (tmp / "shared").symlink_to(shared, target_is_directory=True)
+        warm_cache = tmp / "numba-cache"
+        env = environment(copy, warm_cache)
+        check_imports(copy, env)
+        all_tests = tuple(dict.fromkeys(t for m in chosen for t in m.tests))
+        print(f"# baseline: the unmutated copy runs {len(all_tests)} test files", flush=True)
+        code, seconds, failed = run_tests(copy, env, all_tests, args.workers, args.timeout)
+        if code != 0:
+            print("\n".join(failed))
+            raise SystemExit(f"mutants: the unmutated copy does not pass ({code}); fix that first")
+        print(f"# baseline passed in {seconds:.0f} s", flush=True)
+
+        rows = []
+        for i, m in enumerate(chosen):
+            saved = apply(copy, m)
+            if isinstance(saved, str):
+                rows.append((m, "ERROR", 0.0, saved))
+                print(f"[{i + 1}/{len(chosen)}] {m.name}: ERROR {saved}", flush=True)
+                continue
+            cold = tmp / f"numba-cache-{m.name}"
+            numba_code = m.path.startswith(NUMBA_FILES)
+            try:
+                code, seconds, failed = run_tests(
+                    copy, environment(copy, cold) if numba_code else env, m.tests, args.workers, args.timeout
+                )
+            finally:
+                restore(copy, m, saved)
+                shutil.rmtree(cold, ignore_errors=True)
+            if code == 1:
+                status, detail = "caught", failed[0] if failed else "a test failed"
+            elif code == 0:
+                status, detail = "SURVIVED", "every test passed"
+            elif code is None:
+                status, detail = "ERROR", f"pytest timed out after {args.timeout:.0f} s"
+            else:
+                status, detail = "ERROR", f"pytest exit code {code}: " + " | ".join(failed)
+            rows.append((m, status, seconds, detail))
+            print(f"[{i + 1}/{len(chosen)}] {m.name}: {status} ({seconds:.0f} s) {detail}", flush=True)
+    finally:
+        if args.keep:
+            print(f"# copy kept at {copy}")
+        else:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+    print()
+    print(f"{'mutant':22} {'status':9} {'time':>6}  caught by")
+    for m, status, seconds, detail in rows:
+        print(f"{m.name:22} {status:9} {seconds:5.0f}s  {detail}")
+    survived = [m.name for m, status, _, _ in rows if status == "SURVIVED"]
+    errors = [m.name for m, status, _, _ in rows if status == "ERROR"]
+    print(f"\n{len(rows)} mutants: {len(rows) - len(survived) - len(errors)} caught, {len(survived)} survived, "
+          f"{len(errors)} errors")  # fmt: skip
+    return 0 if not survived and not errors else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
