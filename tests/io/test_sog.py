@@ -33,11 +33,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from mutation_fuzz import fuzz_load
 from PIL import Image
 from test_spz import _host, _shared, _sigmoid, splat_transform  # noqa: F401 - the shared tool fixture
 
 from gaussedit.cli.main import main
-from gaussedit.errors import SceneFormatError, SceneValidationError
+from gaussedit.errors import SceneFormatError
 from gaussedit.io import detect_format, load_scene, save_scene
 from gaussedit.scene import Gaussians
 
@@ -351,29 +352,7 @@ def test_mutated_bundles_load_or_refuse_cleanly(tmp_path):
     raise one line that starts with the path."""
     meta, images = make_scene(count=30, bands=1, seed=9)
     valid = write_bundle(tmp_path / "v.sog", meta, images).read_bytes()
-    rng = np.random.default_rng(1)
-    path = tmp_path / "m.sog"
-    refused = 0
-    for i in range(120):
-        data = bytearray(valid)
-        if i % 3 == 0:
-            data = data[: int(rng.integers(0, len(data)))]
-        elif i % 3 == 1:
-            for _ in range(int(rng.integers(1, 4))):
-                pos = int(rng.integers(0, len(data)))
-                data[pos] ^= 1 << int(rng.integers(0, 8))
-        else:
-            pos = int(rng.integers(0, len(data) - 4))
-            data[pos : pos + 4] = rng.integers(0, 256, 4, dtype=np.uint8).tobytes()
-        path.write_bytes(bytes(data))
-        try:
-            g = load_scene(path)
-        except (SceneFormatError, SceneValidationError) as e:
-            assert "\n" not in str(e) and str(e).startswith(f"{path}: "), str(e)
-            refused += 1
-        else:
-            assert all(bool(torch.isfinite(t).all()) for _, t in g.tensors())
-    assert refused > 0
+    assert fuzz_load(valid, tmp_path / "m.sog", rounds=120, seed=1)["refused"] > 0
 
 
 # ====================================================================================== agreement with other tools

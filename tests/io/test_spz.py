@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from mutation_fuzz import fuzz_load
 
 from gaussedit.cli.main import main
 from gaussedit.errors import SceneFormatError, SceneValidationError
@@ -595,32 +596,7 @@ def test_malformed_files_give_one_line_and_exit_2(tmp_path, capsys, case):
 def test_mutated_files_load_or_refuse_cleanly(tmp_path, version):
     """A light fuzz: truncations, bit flips and byte overwrites of a valid file either load (finite values) or
     raise one line that starts with the path."""
-    rng = np.random.default_rng(version)
-    valid = _valid(version)
-    path = tmp_path / "m.spz"
-    outcomes = {"loaded": 0, "refused": 0}
-    for i in range(150):
-        data = bytearray(valid)
-        kind = i % 3
-        if kind == 0:
-            data = data[: int(rng.integers(0, len(data)))]
-        elif kind == 1:
-            for _ in range(int(rng.integers(1, 4))):
-                pos = int(rng.integers(0, len(data)))
-                data[pos] ^= 1 << int(rng.integers(0, 8))
-        else:
-            pos = int(rng.integers(0, len(data) - 4))
-            data[pos : pos + 4] = rng.integers(0, 256, 4, dtype=np.uint8).tobytes()
-        path.write_bytes(bytes(data))
-        try:
-            g = load_scene(path)
-        except (SceneFormatError, SceneValidationError) as e:
-            assert "\n" not in str(e) and str(e).startswith(f"{path}: "), str(e)
-            outcomes["refused"] += 1
-        else:
-            assert all(bool(torch.isfinite(t).all()) for _, t in g.tensors())
-            outcomes["loaded"] += 1
-    assert outcomes["refused"] > 0
+    assert fuzz_load(_valid(version), tmp_path / "m.spz", rounds=150, seed=version)["refused"] > 0
 
 
 # ====================================================================================== agreement with other tools
