@@ -66,13 +66,29 @@ must not assume every value is a tensor (``up_axis`` is a string).
 """
 
 RENDERED_CONTEXT_KEYS = ("background_images", "background_depths")
-"""Context keys that cost a render (of the untouched Gaussians, no grad) on every global step: given only to a
-guidance or model that asks for them in its ``context_keys``."""
+"""Context keys that cost a render (of the untouched Gaussians, no grad; composited from the step's projection of
+them where the renderer has ``rasterize_with_prefix``) on every global step: given only to a guidance or model that
+asks for them in its ``context_keys``."""
 
 
 @runtime_checkable
 class Renderer(Protocol):
-    """A differentiable Gaussian rasterizer with gsplat 1.5's ``rasterization()`` arguments and conventions."""
+    """A differentiable Gaussian rasterizer with gsplat 1.5's ``rasterization()`` arguments and conventions.
+
+    Two optional extras let a renderer save work in the edit loop (docs/renderers.md); a renderer without them
+    keeps working unchanged, and every :class:`~gaussedit.render.core.TileRasterizer` has both:
+
+    * ``frozen_rows: int = 0``, an extra keyword of :meth:`rasterize`: the first K of the N Gaussians need no
+      gradients (the edit engine's untouched part, placed first on global steps). A renderer may skip their
+      gradient work and leave their gradients zero or absent; renders and the other rows' gradients must not
+      change. The engine passes it only to a renderer whose ``rasterize`` signature names it (``**kwargs`` does
+      not count).
+    * ``rasterize_with_prefix(means, ..., height, *, frozen_rows, <rasterize's keywords>, prefix_backgrounds=None,
+      prefix_render_mode="RGB+ED")``: returns ``((renders, alphas, meta), (prefix_renders, prefix_alphas,
+      prefix_meta))``, the render of all N with ``frozen_rows`` and the render without gradients of the first
+      ``frozen_rows`` alone in their own mode and backgrounds, from one projection of those rows; each must
+      equal what its own :meth:`rasterize` call gives. Without it the engine makes the two calls.
+    """
 
     def rasterize(
         self,
@@ -110,6 +126,8 @@ class Renderer(Protocol):
             render_mode: "RGB", "D" (accumulated depth), "ED" (expected depth), "RGB+D" or "RGB+ED".
             near_plane, far_plane: depth range; Gaussians outside are culled.
             eps2d: low-pass dilation added to the projected 2D covariance diagonal (pixels²).
+            frozen_rows: optional extra keyword, not in the signature above (see the class docstring): the first
+                K Gaussians need no gradients; renderers that do not know it may leave it out.
 
         Returns:
             renders: (C, H, W, D') colours (and depth as the last channel for the +D modes).

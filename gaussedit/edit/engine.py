@@ -15,9 +15,9 @@ Data flow of :func:`run_edit`::
              checkpoints/ (every K iterations, at the end, and on Ctrl-C)
 
 Global steps hand the mock denoisers renders of G_n alone from the same cameras (``background_images``,
-``background_depths``; computed without gradients: an extra forward render per global step, see
+``background_depths``; without gradients, composited from the main render's projection of G_n, see
 ``edit.scene_context``). G_n's activated tensors are computed once; each global step concatenates them with
-G_e's, so G_n costs one copy per step and no gradient.
+G_e's and marks them ``frozen_rows``, so G_n costs one copy per step and no gradient (gaussedit.edit.rendering).
 
 Determinism: every random number of the run comes from generators seeded from ``config.seed`` (per iteration,
 see :mod:`gaussedit.edit.schedule`), so the same seed gives the same output bytes on one machine, and a run
@@ -53,13 +53,13 @@ from gaussedit.edit.numerics import NumericalGuard
 from gaussedit.edit.preview import log_up_axis, output_names, preview_cameras, up_axis_report, write_turntable
 from gaussedit.edit.progress import LoopProgress
 from gaussedit.edit.prompting import build_prompts
+from gaussedit.edit.rendering import StepRenderer, scene_context, wants_scene_renders
 from gaussedit.edit.report import REPORT_VERSION, software_versions, write_json
 from gaussedit.edit.roi import ROI, parse_roi, roi_from_mapping, split_scene
 from gaussedit.edit.run_folder import AFTER_FILE, BEFORE_FILE, REPORT_FILE, SCENE_FILE, check_out_dir, clean_out_dir
 from gaussedit.edit.schedule import STREAM_INIT, iteration_generator, make_generator, plan_step
 from gaussedit.edit.views import check_view_setup, sampler_up_axis, step_views
 from gaussedit.errors import ConfigError, GaussEditError, PluginError
-from gaussedit.protocols import RENDERED_CONTEXT_KEYS
 from gaussedit.refine.stage import RefineStage
 from gaussedit.registry import BuildContext, Registry
 from gaussedit.registry.hooks_config import hook_settings, run_hook_manager
@@ -265,6 +265,7 @@ class EditEngine:
         cfg, reg = self.config, self.registry
         ctx = BuildContext(registry=reg, device=self.device, dtype=self.dtype)
         self.renderer = reg.create("renderer", cfg.renderer.name, cfg.renderer.params, ctx, where="renderer")
+        self.renders = StepRenderer(self)  # .path = "separate": the pre-issue-14 path (gaussedit.edit.rendering)
         self.guidance = reg.create("guidance", cfg.guidance.name, cfg.guidance.params, ctx, where="guidance")
         self.regularizer = None
         if cfg.regularizer is not None:
@@ -338,35 +339,17 @@ class EditEngine:
         return _activate(Gaussians(**self.params))
 
     def rasterize(
-        self,
-        parts: list[dict[str, Tensor]],
-        cameras: Cameras,
-        *,
-        render_mode: str = "RGB",
-        background: Tensor | None = None,
+        self, parts: list[dict[str, Tensor]], cameras: Cameras, *, render_mode: str = "RGB",
+        background: Tensor | None = None, frozen_rows: int = 0,
     ) -> tuple[Tensor, Tensor]:
-        """Render the concatenation of activated parts (see :func:`_activate`) over a solid background.
+        """Render the concatenation of activated parts (see :func:`_activate`) over a solid background; the first
+        ``frozen_rows`` need no gradients (:class:`gaussedit.edit.rendering.StepRenderer`).
 
         Returns:
             renders (C, H, W, 3 or 4), alphas (C, H, W, 1).
-        """
-        act = parts[0] if len(parts) == 1 else {k: torch.cat([p[k] for p in parts]) for k in parts[0]}
-        bg = self.background if background is None else background
-        renders, alphas, _ = self.renderer.rasterize(
-            act["means"],
-            act["quats"],
-            act["scales"],
-            act["opacities"],
-            act["colors"],
-            cameras.viewmats.to(self.device, self.dtype),
-            cameras.Ks.to(self.device, self.dtype),
-            cameras.width,
-            cameras.height,
-            sh_degree=self.sh_degree,
-            backgrounds=bg.reshape(1, -1).expand(len(cameras), bg.numel()).contiguous(),
-            render_mode=render_mode,
-        )
-        return renders, alphas
+        """  # fmt: skip
+        return self.renders.rasterize(parts, cameras, render_mode=render_mode, background=background,
+                                      frozen_rows=frozen_rows)  # fmt: skip
 
     def _scene_frame(self) -> tuple[Tensor, float]:
         from gaussedit.scene.stats import robust_bounds
@@ -391,22 +374,18 @@ class EditEngine:
             cams = cams.resized(width, height)
         return cams
 
-    def context_for(self, mode: str, cameras: Cameras, guidance: Any = None) -> dict[str, Any]:
+    def context_for(
+        self, mode: str, cameras: Cameras, guidance: Any = None, scene_renders: tuple[Tensor, Tensor] | None = None
+    ) -> dict[str, Any]:
         """Scene facts for ``guidance``: the ROI, plus the background colour (local, or a guidance that does not
         ask for more) or renders of G_n alone from the same cameras with their expected depth (global steps of a
         guidance whose ``context_keys`` name them, or of any when ``guidance`` is None; depth 0 where G_n covers
-        under half a pixel)."""
+        under half a pixel). ``scene_renders``: G_n's RGB+ED renders and alphas when the step made them already."""
         context: dict[str, Any] = dict(self._roi_tensors)
-        asks = guidance is None or bool(set(getattr(guidance, "context_keys", ())) & set(RENDERED_CONTEXT_KEYS))
-        if mode == "local" or not self.config.edit.scene_context or not asks:
+        if not wants_scene_renders(self.config.edit, mode, guidance):
             context["background_color"] = self.background
             return context
-        with torch.no_grad():
-            renders, alphas = self.rasterize([self._untouched_act], cameras, render_mode="RGB+ED")
-        depth = torch.where(alphas > 0.5, renders[..., 3:4], torch.zeros_like(alphas))
-        context["background_images"] = renders[..., :3].contiguous()
-        context["background_depths"] = depth
-        return context
+        return context | scene_context(*(scene_renders or self.renders.scene_renders(cameras)))
 
     # ------------------------------------------------------------------ one iteration
     def iteration(self, i: int) -> dict[str, float]:
@@ -419,12 +398,11 @@ class EditEngine:
             guidance = self.regularizer if plan.guidance == "regularizer" else self.guidance
             prompt = self.prompts.for_step(plan.mode, plan.guidance)
             cameras = self.cameras_for(plan.mode, generator, plan.guidance)
+        with t("loop_render"):  # G_n first on global steps: its rows are frozen, its projection shared
+            wants = wants_scene_renders(cfg, plan.mode, guidance)
+            images, scene_renders = self.renders.step(plan.mode, cameras, wants)
         with t("loop_context"):
-            context = self.context_for(plan.mode, cameras, guidance) | {"iteration": i}
-        with t("loop_render"):
-            parts = [self._edit_act()] if plan.mode == "local" else [self._untouched_act, self._edit_act()]
-            renders, _ = self.rasterize(parts, cameras)
-            images = renders[..., :3]
+            context = self.context_for(plan.mode, cameras, guidance, scene_renders) | {"iteration": i}
         with t("loop_guidance"):
             terms = guidance(
                 images, prompt, cameras, timestep_range=plan.timestep_range, generator=generator, context=context

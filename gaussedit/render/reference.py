@@ -14,6 +14,11 @@ dtype (float64 works, for gradient checks):
 Tiles are processed in chunks of similar list length; each chunk evaluates a dense (tiles, pixels, list)
 tensor, and when gradients are needed it is wrapped in :func:`torch.utils.checkpoint.checkpoint` so memory stays
 bounded by one chunk. Autograd provides every gradient.
+
+Frozen rows (``frozen_rows``, :attr:`~gaussedit.render.core.Splats.frozen_rows`) need nothing here: the shared code
+in :mod:`gaussedit.render.core` gives their rows no autograd graph (this renderer's torch projection takes them
+detached, in the same call as the others, so the values are those of ``frozen_rows=0`` bit for bit), and autograd
+drops whatever it computes for them. The oracle stays the readable one; the fast renderers skip the work.
 """
 
 from __future__ import annotations

@@ -226,13 +226,18 @@ def test_the_untouched_scene_is_rendered_as_context_only_for_a_guidance_that_ask
     engine = EditEngine(small_scene.gaussians, cfg)
     assert ("background_images" in engine.guidance.context_keys) is asks
     modes = []
-    rasterize = engine.rasterize
+    renderer = engine.renderer
 
-    def counting(parts, cameras, **kw):
-        modes.append(kw.get("render_mode", "RGB"))
-        return rasterize(parts, cameras, **kw)
+    class Counting:  # the render modes the renderer is asked for (G_n's comes with the main render, shared)
+        def rasterize(self, *args, **kw):
+            modes.append(kw.get("render_mode", "RGB"))
+            return renderer.rasterize(*args, **kw)
 
-    engine.rasterize = counting
+        def rasterize_with_prefix(self, *args, **kw):
+            modes.extend([kw["render_mode"], kw["prefix_render_mode"]])
+            return renderer.rasterize_with_prefix(*args, **kw)
+
+    engine.renderer = Counting()
     seen = []
     guidance = engine.guidance
     engine.guidance = lambda images, prompt, cameras, **kw: seen.append(sorted(kw["context"])) or guidance(
