@@ -13,7 +13,8 @@ time included, so that numba's cache of the unmutated kernels stays valid (a mut
 cache of its own). A mutant is caught when pytest reports a failure. The table at the end lists every mutant;
 the exit status is 0 only when every mutant was caught.
 
-The list holds the seven bugs of issue 16 (four the suite caught from the start, three it did not) and a few more.
+The list holds the seven bugs of issue 16 (four the suite caught from the start, three it did not), a few more, and
+two of issue 14's frozen rows.
 This script prints its results; it is not part of the test suite (it runs the suite, many times).
 """
 
@@ -45,12 +46,14 @@ class Mutant:
 
 
 KERNELS = "plugins/gaussedit-cpu/gaussedit_cpu/kernels.py"
+SIMD = "plugins/gaussedit-cpu/gaussedit_cpu/simd.py"
+BWD_TERMS = "        v_s, v_al = _grad_terms(st, q, vis, m, ok, ra, t_now, fac, simd.fma(c2, g2, simd.fma(c1, g1, c0 * g0)))\n"
 CPU_VS_TORCH = "tests/render/test_render_cpu_vs_torch.py"
 
 MUTANTS = (
     # ---- issue 16: caught from the start
     Mutant("bwd-sign", "rasterizer backward: sign of d alpha / d sigma flipped", KERNELS,
-           (("    v_sig = -op * vis * v_al\n", "    v_sig = op * vis * v_al\n"),), (CPU_VS_TORCH,)),
+           (("    return m * v_al, v_al\n", "    return -m * v_al, v_al\n"),), (CPU_VS_TORCH,)),
     Mutant("obb-transposed", "oriented box: rotation transposed in contains()", "gaussedit/edit/roi.py",
            (("local = (p - self._center.to(p.device)) @ self._rotation.to(p.device)",
              "local = (p - self._center.to(p.device)) @ self._rotation.T.to(p.device)"),),
@@ -90,15 +93,23 @@ MUTANTS = (
            (("backgrounds=background[None].to(scene.dtype)", "backgrounds=None"),),
            ("tests/cli/test_render_views.py",)),
     Mutant("bwd-sum-last-row", "backward gradient sums skip the last row of a block", KERNELS,
-           (("for r in range(1, np.int64(n) // HALF_TILE):", "for r in range(1, np.int64(n) // HALF_TILE - 1):"),),
+           ((BWD_TERMS, BWD_TERMS + "        if todo == 0:\n            break\n"),),
            (CPU_VS_TORCH,)),
-    Mutant("bwd-sum-lane", "backward gradient sums count lane 6 twice and lane 7 never", KERNELS,
-           (("s4 = builder.fadd(pick(v, [0, 1, 2, 3]), pick(v, [4, 5, 6, 7]))",
-             "s4 = builder.fadd(pick(v, [0, 1, 2, 3]), pick(v, [4, 5, 6, 6]))"),),
+    Mutant("bwd-sum-lane", "backward gradient sums count one lane of each pair twice and the other never", SIMD,
+           (("odd = builder.shuffle_vector(both, both, ir.Constant(i32x8, list(range(1, 16, 2))))",
+             "odd = builder.shuffle_vector(both, both, ir.Constant(i32x8, list(range(0, 16, 2))))"),),
            (CPU_VS_TORCH,)),
     Mutant("bwd-reassoc", "backward gradient sums compiled with fast-math again", KERNELS,
            (('@njit(cache=True)\ndef _bwd_sums_rgb(', '@njit(cache=True, fastmath=True)\ndef _bwd_sums_rgb('),),
-           ("tests/e2e/test_numba_cache_determinism.py",)),
+           ("tests/render/test_render_exact.py", "tests/e2e/test_numba_cache_determinism.py")),
+    # ---- issue 14: frozen rows
+    Mutant("bwd-frozen-no-transmittance", "backward: frozen Gaussians skip pass A (T and the colour behind)", KERNELS,
+           (("                fac = _pass_a(st, q, fi, my - _row_y(y0, r), adx2, bdx, c, op)[5]\n",
+             "                continue\n"),),
+           ("tests/render/test_frozen_rows.py",)),
+    Mutant("reduce-frozen-off-by-one", "gradient reduction: the first live Gaussian counted as frozen", KERNELS,
+           (("            if g >= frozen:\n", "            if g > frozen:\n"),),
+           ("tests/render/test_frozen_rows.py",)),
 )
 
 

@@ -1,7 +1,8 @@
 """Compile every kernel specialization once and store it in numba's on-disk cache.
 
 ``python -m gaussedit_cpu.warmup`` (run by ``make setup``) renders a tiny scene forward and backward in each
-render mode with plain colours and SH. Afterwards every process loads the same cached machine code.
+render mode with plain colours and SH, and with frozen rows and the prefix render in the same pass.
+Afterwards every process loads the same cached machine code.
 
 This is a start-up speed measure only: compiling every kernel takes tens of seconds, loading them from the
 cache well under one. It is not needed for correctness: a kernel compiled in the running process and the same
@@ -22,7 +23,7 @@ logger = logging.getLogger(__name__)
 
 def warm_up() -> float:
     """Run every specialization the renderer uses; return the seconds it took."""
-    from gaussedit_cpu.renderer import CpuRenderer, CpuRendererConfig
+    from gaussedit_cpu.renderer import CpuRenderer, CpuRendererConfig, build_renderer
 
     start = time.perf_counter()
     renderer = CpuRenderer(CpuRendererConfig())
@@ -45,6 +46,14 @@ def warm_up() -> float:
                 *params, viewmats, Ks, 32, 32, sh_degree=degree, render_mode=mode, backgrounds=backgrounds
             )
             (renders.sum() + alphas.sum()).backward()
+    # frozen rows, and the edit engine's render of all Gaussians with the frozen prefix alone in the same pass
+    one_pass = build_renderer(CpuRendererConfig(one_pass_prefix=True))
+    params = [t.clone().requires_grad_() for t in (*base, torch.randn(n, 4, 3, generator=g))]
+    (main, _, _), _ = one_pass.rasterize_with_prefix(
+        *params, viewmats, Ks, 32, 32, sh_degree=1, frozen_rows=n // 2, backgrounds=torch.rand(2, 3, generator=g),
+        prefix_backgrounds=torch.rand(2, 3, generator=g),
+    )  # fmt: skip
+    main.sum().backward()
     return time.perf_counter() - start
 
 
