@@ -401,9 +401,9 @@ def serve(config: UiConfig, *, out: Any = None) -> int:
         logger.warning("listening on %s: anyone who can reach this address can use the editor (it has no login)",
                        config.host)  # fmt: skip
     stream = sys.stdout if out is None else out
-    print(editor.url, file=stream, flush=True)
-    logger.info("gaussedit ui: open %s in a browser; Ctrl-C stops", editor.url)
-    try:
+    try:  # the page is served from here on: a Ctrl-C may come as soon as the URL is out
+        print(editor.url, file=stream, flush=True)
+        logger.info("gaussedit ui: open %s in a browser; Ctrl-C stops", editor.url)
         while True:
             time.sleep(3600)
     except KeyboardInterrupt:

@@ -3,6 +3,7 @@ orchestration with the mock pipeline, Save, and the ``gaussedit ui`` command (UR
 
 from __future__ import annotations
 
+import io
 import math
 import os
 import re
@@ -11,6 +12,7 @@ import sys
 import time
 import urllib.request
 from dataclasses import replace
+from types import SimpleNamespace
 from pathlib import Path
 
 import numpy as np
@@ -327,6 +329,26 @@ def test_ui_prints_its_url_on_stdout_and_serves_the_page(tmp_path):
             proc.kill()
     assert proc.returncode == 0, err
     assert out == ""  # nothing after the URL: viser's banner and messages went to stderr
+
+
+def test_a_ctrl_c_right_after_the_url_is_a_clean_stop(monkeypatch):
+    """The page is served once the URL is out, so a Ctrl-C may come at once: exit 0 and the editor closed."""
+    from gaussedit.ui import app
+
+    class FakeEditor:
+        url, closed = "http://127.0.0.1:1", False
+
+        def close(self):
+            self.closed = True
+
+    class CtrlCAfterTheUrl(io.StringIO):
+        def flush(self):  # the URL has been written: the user presses Ctrl-C now
+            raise KeyboardInterrupt
+
+    editor, stream = FakeEditor(), CtrlCAfterTheUrl()
+    monkeypatch.setattr(app, "start", lambda config: editor)
+    assert app.serve(SimpleNamespace(host="127.0.0.1"), out=stream) == 0
+    assert editor.closed and stream.getvalue() == "http://127.0.0.1:1\n"
 
 
 def test_the_page_wiring_without_a_browser(tmp_path):
