@@ -175,7 +175,9 @@ def test_shared_projection_equals_the_separate_renders(name, case):
 def test_a_renderer_may_composite_both_in_one_pass():
     """composite_with_prefix overridden (here: the prefix first) gets the same splats and must give the same bits;
     the prefix's time is then the main render's (seconds 0)."""
-    base = type(_renderer("cpu"))
+    from gaussedit_cpu.renderer import CpuRenderer  # the two-call composite_with_prefix of TileRasterizer
+
+    base = CpuRenderer
     seen = []
 
     class OnePass(base):

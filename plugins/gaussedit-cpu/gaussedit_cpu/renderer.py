@@ -48,12 +48,13 @@ class CpuRendererConfig:
         chunk_size: tiles handed to a thread at a time (small values balance uneven tiles).
         one_pass_prefix: ``rasterize_with_prefix`` composites the frozen prefix in the same pass as all the
             Gaussians (:meth:`CpuRenderer.composite_one_pass`: same bits, the prefix's alphas shared, its time
-            booked in the main render's) instead of a second ``composite`` call.
+            booked in the main render's; the default) instead of a second ``composite`` call (False). Read by
+            :func:`build_renderer` (the registry's builder), which picks the class.
     """
 
     num_threads: int | None = None
     chunk_size: int = 2
-    one_pass_prefix: bool = False
+    one_pass_prefix: bool = True
 
 
 def _np(t: Tensor) -> np.ndarray:
@@ -134,7 +135,12 @@ class RasterizeToPixels(torch.autograd.Function):
 
 
 class CpuRenderer(TileRasterizer):
-    """Fast tile-based CPU renderer (numba, multi-threaded over tiles, float32, hand-written backward)."""
+    """Fast tile-based CPU renderer (numba, multi-threaded over tiles, float32, hand-written backward).
+
+    This class renders the frozen prefix of ``rasterize_with_prefix`` with a second ``composite`` call whatever
+    ``config.one_pass_prefix`` says; :func:`build_renderer` (how the registry builds ``cpu``) returns the
+    one-pass :class:`OnePassPrefixCpuRenderer` when it is set.
+    """
 
     def __init__(self, config: CpuRendererConfig | None = None) -> None:
         self.config = config or CpuRendererConfig()
