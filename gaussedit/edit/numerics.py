@@ -49,8 +49,16 @@ def _count_bad(t: Tensor) -> tuple[int, int]:
 
 
 def _all_finite(tensors: list[Tensor]) -> bool:
-    """Whether every tensor is finite, with a single device synchronisation."""
+    """Whether every tensor is finite, with a single device synchronisation.
+
+    A sum reads each tensor once and is finite only when every element is (a NaN or an infinity makes it
+    non-finite); only when some sum is not (a NaN, an infinity, or finite values whose sum overflows) are the
+    elements checked one by one.
+    """
     if not tensors:
+        return True
+    sums = torch.stack([t.detach().sum(dtype=torch.float32) for t in tensors])
+    if bool(torch.isfinite(sums).all()):
         return True
     return bool(torch.stack([torch.isfinite(t.detach()).all() for t in tensors]).all())
 

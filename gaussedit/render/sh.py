@@ -61,6 +61,20 @@ def eval_sh_bases(degree: int, dirs: Tensor) -> Tensor:
     return torch.stack(out, dim=-1)
 
 
+def _check_coefficients(degree: int, coeffs: Tensor) -> int:
+    """The (degree + 1)² coefficients per channel that ``degree`` needs; :class:`RenderInputError` if ``coeffs``
+    (..., K, D) has fewer."""
+    if not 0 <= degree <= 3:
+        raise RenderInputError(f"SH degree {degree} is not supported; use a degree between 0 and 3")
+    k = num_sh_bases(degree)
+    if coeffs.shape[-2] < k:
+        raise RenderInputError(
+            f"SH degree {degree} needs {k} coefficients per channel but colors has {coeffs.shape[-2]}; "
+            "pass a lower sh_degree or more coefficients"
+        )
+    return k
+
+
 def spherical_harmonics(degree: int, dirs: Tensor, coeffs: Tensor) -> Tensor:
     """Raw SH colour ``sum_k c_k Y_k(normalize(dirs))`` (no +0.5 offset, no clamp).
 
@@ -69,12 +83,7 @@ def spherical_harmonics(degree: int, dirs: Tensor, coeffs: Tensor) -> Tensor:
         coeffs: (..., K, D) coefficients, K >= (degree + 1)²; only the first (degree + 1)² are used.
         Returns (..., D).
     """
-    k = num_sh_bases(degree)
-    if coeffs.shape[-2] < k:
-        raise RenderInputError(
-            f"SH degree {degree} needs {k} coefficients per channel but colors has {coeffs.shape[-2]}; "
-            "pass a lower sh_degree or more coefficients"
-        )
+    k = _check_coefficients(degree, coeffs)
     bases = eval_sh_bases(degree, F.normalize(dirs, p=2, dim=-1))
     return (bases[..., None] * coeffs[..., :k, :]).sum(dim=-2)
 
@@ -86,8 +95,11 @@ def sh_colors(degree: int, means: Tensor, coeffs: Tensor, viewmats: Tensor) -> T
         means: (N, 3) world centres; coeffs: (N, K, D) or (C, N, K, D); viewmats: (C, 4, 4) world-to-camera.
         Returns (C, N, D).
     """
-    campos = torch.linalg.inv(viewmats)[:, :3, 3]  # (C, 3)
-    dirs = means[None, :, :] - campos[:, None, :]  # (C, N, 3)
     if coeffs.dim() == 3:
         coeffs = coeffs[None].expand(viewmats.shape[0], -1, -1, -1)
+    if degree == 0:  # Y_00 is the constant SH_C0: no view directions; per view, so the gradients keep their bits
+        _check_coefficients(0, coeffs)
+        return torch.clamp_min(coeffs[..., 0, :] * SH_C0 + 0.5, 0.0)
+    campos = torch.linalg.inv(viewmats)[:, :3, 3]  # (C, 3)
+    dirs = means[None, :, :] - campos[:, None, :]  # (C, N, 3)
     return torch.clamp_min(spherical_harmonics(degree, dirs, coeffs) + 0.5, 0.0)

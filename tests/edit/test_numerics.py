@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from gaussedit.edit import run_edit
-from gaussedit.edit.numerics import NonFiniteError, NumericalGuard
+from gaussedit.edit.numerics import NonFiniteError, NumericalGuard, _all_finite
 from gaussedit.registry import KINDS, Registry
 
 NAN_GUIDANCE = '''
@@ -156,3 +156,16 @@ def test_guard_checks_name_the_tensor_the_rows_and_the_learning_rate():
     with pytest.raises(NonFiniteError, match=r"the renderer 'cpu' produced a non-finite gradient of means "
                                              r"\(1 of 4 rows\)"):
         guard.check_gradients(2, {"means": means})
+
+
+def test_the_finiteness_check_is_exact_where_a_sum_is_not():
+    """The guard's quick check sums each tensor; finite values whose sum overflows still count as finite, and a
+    single NaN, +inf or -inf anywhere (also +inf beside -inf, whose sum is NaN) does not."""
+    huge = torch.full((64,), 3.0e38)  # finite, sum overflows float32
+    assert _all_finite([huge, torch.ones(3)]) and _all_finite([torch.tensor([1e300], dtype=torch.float64)])
+    assert _all_finite([]) and _all_finite([torch.zeros(0)])
+    for bad in (float("nan"), float("inf"), -float("inf")):
+        t = torch.ones(1000)
+        t[617] = bad
+        assert not _all_finite([torch.ones(5), t])
+    assert not _all_finite([torch.tensor([float("inf"), -float("inf")])])

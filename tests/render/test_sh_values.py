@@ -188,3 +188,25 @@ def test_real_sh3_coefficients_render_as_the_closed_forms(shared_data, renderer_
     loaded = load_scene(path).sh_coeffs[torch.from_numpy(rows)]
     torch.testing.assert_close(loaded, coeffs, rtol=0, atol=0)  # the loader's (K, 3) layout
     _check_render(renderer_name, coeffs)
+
+
+@pytest.mark.parametrize("per_view", [False, True])
+def test_degree_0_colours_are_the_general_evaluation_bit_for_bit(per_view):
+    """sh_colors skips the view directions at degree 0 (Y_00 is a constant): the same bits and gradients as
+    clamp_min(sum_k Y_k c_k + 0.5, 0) evaluated through the basis functions, for (N, K, D) and (C, N, K, D)."""
+    from gaussedit.render.sh import sh_colors
+
+    g = torch.Generator().manual_seed(3)
+    c, n = 3, 257
+    means = torch.randn(n, 3, generator=g)
+    shape = (c, n, 4, 3) if per_view else (n, 4, 3)  # more coefficients than degree 0 uses
+    coeffs = (torch.randn(shape, generator=g) * 2.0).requires_grad_()
+    viewmats = look_at(torch.tensor([[3.0 * i - 2.0, 1.0, 4.0] for i in range(c)]), torch.zeros(c, 3))
+    fast = sh_colors(0, means, coeffs, viewmats)
+    (grad_fast,) = torch.autograd.grad((fast * torch.arange(fast.numel()).reshape(fast.shape)).sum(), coeffs)
+    campos = torch.linalg.inv(viewmats)[:, :3, 3]
+    full = coeffs if per_view else coeffs[None].expand(c, -1, -1, -1)
+    slow = torch.clamp_min(spherical_harmonics(0, means[None] - campos[:, None], full) + 0.5, 0.0)
+    (grad_slow,) = torch.autograd.grad((slow * torch.arange(slow.numel()).reshape(slow.shape)).sum(), coeffs)
+    assert fast.shape == (c, n, 3) and (fast == 0).any() and (fast > 0).any()  # the clamp is exercised
+    assert torch.equal(fast, slow) and torch.equal(grad_fast, grad_slow)

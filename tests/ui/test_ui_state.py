@@ -12,8 +12,8 @@ import sys
 import time
 import urllib.request
 from dataclasses import replace
-from types import SimpleNamespace
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
