@@ -72,6 +72,13 @@ NEG_LN2_LO = F32(2.12194440e-4)
 EXP_SHIFT = F32(1.5 * 2**23)  # x + EXP_SHIFT rounds x to an integer held in the low mantissa bits
 EXP_Q0, EXP_Q1, EXP_Q2 = F32(5.0000001201e-1), F32(1.6666665459e-1), F32(4.1665795894e-2)
 EXP_Q3, EXP_Q4, EXP_Q5 = F32(8.3334519073e-3), F32(1.3981999507e-3), F32(1.9875691500e-4)
+POWER_MAX = F32(24.0)
+"""The exponent's clamp before ``exp``. Lanes far from a Gaussian's centre have powers up to thousands; their
+exp(-power) and opacity exp(-power) would be subnormal (or near it), and every IEEE operation with a subnormal
+result or operand costs a microcode assist on x86 (about 100 cycles: it made the compositing loops 1.8x slower
+on real scenes). Any lane with power > 24 has alpha = opacity exp(-power) < opacity 3.8e-11, below the 1/255
+threshold for every opacity below 1e8 (valid ones are at most 1), so it is skipped with or without the clamp:
+the renders and gradients keep their bits (tests/render/test_render_exact.py evaluates without it)."""
 EXP_LO = F32(-87.0)
 EXP_HI = F32(88.0)
 TILE = 16
@@ -487,9 +494,10 @@ def _power(adx2, bdx, c, dy):
 
 @njit(cache=True, inline="always")
 def _alpha(adx2, bdx, c, op, dy):
-    """(power, exp(-power), opacity exp(-power), alpha = min(0.999, opacity exp(-power))) of a row."""
+    """(power, exp(-power), opacity exp(-power), alpha = min(0.999, opacity exp(-power))) of a row; the exp takes
+    the power clamped at :data:`POWER_MAX` (the same alpha wherever it is used, no subnormal numbers elsewhere)."""
     power = _power(adx2, bdx, c, dy)
-    vis = fast_exp(-power)
+    vis = fast_exp(-min(power, POWER_MAX))
     m = op * vis
     return power, vis, m, min(ALPHA_MAX, m)
 
