@@ -144,8 +144,19 @@ def _peak_rss_mb() -> float | None:
 
 
 def paper_child(path: str, warmup: int, iterations: int, renderer: str = "cpu") -> dict:
-    """One render path on the paper workload, in this (fresh) process; returns the figures as a dict."""
+    """One render path on the paper workload, in this (fresh) process, set up as the command line sets up its
+    own (allocator tuning where the tree has it); returns the figures as a dict."""
     import torch
+
+    import gaussedit
+
+    tuned = False
+    # (a --baseline-tree from before the tuning has no allocator.py, and its command line did not tune; the
+    # editable install's import finder would still find ours, so the tree's own folder is what is checked)
+    if (Path(gaussedit.__file__).parent / "allocator.py").is_file():
+        from gaussedit.allocator import tune_allocator
+
+        tuned = tune_allocator()
 
     engine, label = build_paper_engine(warmup + iterations, path, renderer)
     for i in range(warmup):
@@ -175,6 +186,7 @@ def paper_child(path: str, warmup: int, iterations: int, renderer: str = "cpu") 
         "phases": {k: seconds.get(f"loop_{k}", 0.0) for k in PHASES},
         "mode_seconds": {k: sum(v) / len(v) if v else None for k, v in per_mode.items()},
         "peak_rss_mb": _peak_rss_mb(),
+        "allocator_tuned": tuned,
         "params_sha256": digest.hexdigest(),
     }
 
@@ -237,6 +249,7 @@ def run_paper(args: argparse.Namespace) -> None:
         row(f"  {phase} (ms/it)", cells)
     other = {p: best[p]["seconds"] - sum(best[p]["phases"].values()) for p in paths}
     row("  other (ms/it)", [f"{1000 * other[p] / best[p]['iterations']:.0f} ms" for p in paths])
+    row("allocator tuned", ["yes" if best[p].get("allocator_tuned") else "no" for p in paths])
     row("peak RSS (VmHWM)", [f"{best[p]['peak_rss_mb']:.0f} MB" if best[p]["peak_rss_mb"] else "n/a" for p in paths])
     if len(paths) > 1:
         new = paths[-1]
@@ -256,6 +269,9 @@ def run_paper(args: argparse.Namespace) -> None:
 def run_default(args: argparse.Namespace) -> None:
     import torch
 
+    from gaussedit.allocator import tune_allocator
+
+    tune_allocator()  # as the command line does
     engine = build_engine(args.size, args.batch, args.gaussians, args.warmup + args.iterations)
     print(
         f"edit loop: {engine.n_edit} Gaussians in G_e, {len(engine.untouched)} in G_n, {args.size}x{args.size}, "

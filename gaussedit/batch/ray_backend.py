@@ -35,8 +35,10 @@ def import_ray() -> Any:
 
 def ray_task(spec: dict[str, Any]) -> dict[str, Any]:
     """The body of a job's Ray task (module level, so Ray finds it by reference in the worker)."""
+    from gaussedit.allocator import tune_allocator
     from gaussedit.batch.runner import run_job
 
+    tune_allocator()  # as the command line does (idempotent: Ray reuses worker processes)
     return run_job(spec, log_file=True)
 
 

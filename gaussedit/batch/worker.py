@@ -50,8 +50,11 @@ def main(argv: list[str] | None = None) -> int:
     log.setLevel(logging.INFO)
     log.propagate = False
 
+    from gaussedit.allocator import tune_allocator
     from gaussedit.batch.runner import JobSpec, _read_json, run_job
     from gaussedit.errors import GaussEditError
+
+    tune_allocator()  # as the command line does
 
     try:
         data = _read_json(Path(args[0]), "job file")

@@ -110,6 +110,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     args = parser.parse_args(join_signed_axis_values(list(sys.argv[1:] if argv is None else argv)))  # --up -y
     _configure_logging(args.debug, args.quiet)
+    from gaussedit.allocator import tune_allocator
+
+    tune_allocator()  # large per-step buffers reused instead of faulted in anew (gaussedit/allocator.py)
     try:
         return int(args.func(args) or 0)
     except GaussEditError as exc:

@@ -119,7 +119,7 @@ class NumericalGuard:
         if images.requires_grad:
 
             def record(grad: Tensor) -> None:
-                self._image_grad_finite = bool(torch.isfinite(grad).all())
+                self._image_grad_finite = _all_finite([grad])
 
             images.register_hook(record)
 
