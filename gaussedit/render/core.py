@@ -10,7 +10,8 @@ torch here, so that all renderers agree bit for bit on what they composite:
 2. colours: plain (N, D) / (C, N, D), or SH evaluated per view (``clamp_min(SH + 0.5, 0)``);
 3. the render mode appends the depth as an extra channel ("D"/"ED" render only the depth);
 4. compositing (the subclass: tile binning as in :mod:`gaussedit.render.tiles`, then front-to-back blending),
-   giving colours (C, H, W, D) and alphas (C, H, W, 1) without background;
+   giving colours (C, H, W, D) and alphas (C, H, W, 1) without background (or blended over it, for a renderer
+   whose :meth:`TileRasterizer.blends_backgrounds` says so);
 5. background ``+ (1 - alpha) * bg`` and, for "ED", depth / max(alpha, 1e-10).
 
 Frozen rows (``frozen_rows=K``): the first K Gaussians need no gradients (the edit engine's untouched part G_n,
@@ -260,10 +261,11 @@ def prepare_splats(
 
 
 def finish_render(
-    splats: Splats, render_colors: Tensor, render_alphas: Tensor, render_mode: str
+    splats: Splats, render_colors: Tensor, render_alphas: Tensor, render_mode: str, *, blended: bool = False
 ) -> tuple[Tensor, Tensor, dict[str, Any]]:
-    """Step 5 of the module docstring: background, expected depth, and the ``meta`` dict."""
-    if splats.backgrounds is not None:
+    """Step 5 of the module docstring: background, expected depth, and the ``meta`` dict. ``blended``: the
+    compositing already blended ``splats.backgrounds`` (:meth:`TileRasterizer.blends_backgrounds`)."""
+    if splats.backgrounds is not None and not blended:
         bg = splats.backgrounds.to(render_colors.dtype)
         render_colors = render_colors + bg[:, None, None, :] * (1.0 - render_alphas)
     if render_mode in ("ED", "RGB+ED"):
@@ -344,8 +346,9 @@ class TileRasterizer(ABC):
             proj, means, opacities, colors, viewmats, width, height, tile_size=self.tile_size,
             sh_degree=sh_degree, backgrounds=backgrounds, render_mode=render_mode, frozen_rows=k, view_cols=cols,
         )  # fmt: skip
+        blended = self.blends_backgrounds(splats)
         render_colors, render_alphas = self.composite(splats)
-        return finish_render(splats, render_colors, render_alphas, render_mode)
+        return finish_render(splats, render_colors, render_alphas, render_mode, blended=blended)
 
     def rasterize_with_prefix(
         self,
@@ -423,6 +426,7 @@ class TileRasterizer(ABC):
                 frozen_rows=k, view_cols=head_cols,
             )  # fmt: skip
         seconds = 0.0
+        blended = (self.blends_backgrounds(splats), self.blends_backgrounds(prefix_splats))
         if type(self).composite_with_prefix is TileRasterizer.composite_with_prefix:
             main_out = self.composite(splats)
             t0 = time.perf_counter()
@@ -431,11 +435,18 @@ class TileRasterizer(ABC):
             seconds = time.perf_counter() - t0
         else:  # a renderer that composites both in one pass: the prefix's time is in the main render's
             main_out, prefix_out = self.composite_with_prefix(splats, prefix_splats)
-        main = finish_render(splats, *main_out, render_mode)
+        main = finish_render(splats, *main_out, render_mode, blended=blended[0])
         with torch.no_grad():
-            prefix = finish_render(prefix_splats, *prefix_out, prefix_render_mode)
+            prefix = finish_render(prefix_splats, *prefix_out, prefix_render_mode, blended=blended[1])
         prefix[2]["seconds"] = seconds
         return main, prefix
+
+    def blends_backgrounds(self, splats: Splats) -> bool:
+        """Whether :meth:`composite` (and :meth:`composite_with_prefix`) return these splats' colours already
+        blended over ``splats.backgrounds`` (``colour + (1 - alpha) background`` per pixel, differentiable as
+        that expression is in the colours and alphas), so that :func:`finish_render` does not blend them again.
+        Default False: compositing returns colours without background."""
+        return False
 
     def _rowwise(self, viewmats: Tensor, Ks: Tensor) -> bool:
         """:attr:`rowwise_projection`, resolved for these cameras."""
@@ -529,7 +540,8 @@ class TileRasterizer(ABC):
 
     @abstractmethod
     def composite(self, splats: Splats) -> tuple[Tensor, Tensor]:
-        """Bin the splats into tiles and composite them front to back, without background.
+        """Bin the splats into tiles and composite them front to back, without background (over
+        ``splats.backgrounds`` where :meth:`blends_backgrounds` is True).
 
         Returns:
             colors (C, H, W, D) = sum_i c_i alpha_i T_i and alphas (C, H, W, 1) = 1 - T_final, differentiable

@@ -24,6 +24,7 @@ from render_helpers import random_scene
 
 F = np.float32
 TILE = kernels.TILE
+NO_BG = {d: np.zeros((0, d), F) for d in range(1, 9)}  # the kernels' "no background"
 ALPHA_MIN, ALPHA_MAX, T_STOP = kernels.ALPHA_MIN, kernels.ALPHA_MAX, kernels.T_STOP
 
 
@@ -211,9 +212,10 @@ def test_kernels_are_their_specification_bit_for_bit(d, n_cams, frozen):
     slots = np.full((bins.flat_ids.shape[0], 6 + d), np.nan, F)
     with numba_threads(1, 1):
         kernels.rasterize_fwd(bins.offsets, bins.flat_ids, m2d, con, col, op, bins.rows, 40, 27, 3,
-                              out_color, out_trans, out_last, np.empty_like(out_trans))  # fmt: skip
+                              out_color, out_trans, out_last, np.empty_like(out_trans), NO_BG[d])  # fmt: skip
         kernels.rasterize_bwd(bins.offsets, bins.flat_ids, m2d, con, col, op, bins.rows, 40, 27, 3,
-                              out_trans, out_last, v_color, v_alpha, slots, bins.slot_of, n, frozen)  # fmt: skip
+                              out_trans, out_last, v_color, v_alpha, slots, bins.slot_of, n, frozen,
+                              NO_BG[d])  # fmt: skip
     ref_color, ref_trans, ref_last, ref_slots = reference(
         bins, m2d, con, col, op, 40, 27, 3, v_color, v_alpha, n, frozen
     )
@@ -246,3 +248,33 @@ def test_fast_exp_is_its_specification():
     apply(x, out)
     assert np.array_equal(out.view(np.uint32), fast_exp(x).view(np.uint32))
     assert torch.isfinite(torch.from_numpy(out)).all()
+
+
+@pytest.mark.parametrize("d, n_cams, frozen", [(3, 2, 40), (4, 1, 0)])
+def test_backgrounds_blended_in_the_kernels_are_the_blend_afterwards_bit_for_bit(d, n_cams, frozen):
+    """With backgrounds the forward writes colour + background (1 - alpha) (finish_render's float32 operations)
+    and the backward's alpha gradient takes the blend's part: -sum_k background_k v_color_k, channels in order."""
+    bins, m2d, con, col, op, v_color, v_alpha, n = _setup(d, n_cams, seed=7 + d)
+    bg = np.random.default_rng(5).uniform(-0.5, 1.5, (n_cams, d)).astype(F)
+    shape = (n_cams, 27, 40)
+    out = [np.empty(shape + (d,), F), np.empty(shape, F), np.empty(shape, np.int32), np.empty(shape, F)]
+    slots = np.full((bins.flat_ids.shape[0], 6 + d), np.nan, F)
+    with numba_threads(1, 1):
+        kernels.rasterize_fwd(bins.offsets, bins.flat_ids, m2d, con, col, op, bins.rows, 40, 27, 3, *out, bg)
+        kernels.rasterize_bwd(bins.offsets, bins.flat_ids, m2d, con, col, op, bins.rows, 40, 27, 3,
+                              out[1], out[2], v_color, v_alpha, slots, bins.slot_of, n, frozen, bg)  # fmt: skip
+    dot = v_color[..., 0] * bg[:, None, None, 0]
+    for k in range(1, d):
+        dot = (dot + v_color[..., k] * bg[:, None, None, k]).astype(F)
+    ref_color, ref_trans, _, ref_slots = reference(
+        bins, m2d, con, col, op, 40, 27, 3, v_color, (v_alpha - dot).astype(F), n, frozen
+    )
+    alpha = (F(1) - ref_trans).astype(F)
+    blended = (ref_color + (bg[:, None, None, :] * (F(1) - alpha)[..., None]).astype(F)).astype(F)
+    assert np.array_equal(out[0].view(np.uint32), blended.view(np.uint32))
+    assert np.array_equal(out[3].view(np.uint32), alpha.view(np.uint32))
+    written = sorted(ref_slots)
+    got, want = slots[bins.slot_of[written]], np.stack([ref_slots[i] for i in written])
+    nonzero = want != 0
+    assert np.array_equal(got == 0, want == 0) and nonzero.any()
+    assert np.array_equal(got[nonzero].view(np.uint32), want[nonzero].view(np.uint32))

@@ -516,9 +516,9 @@ BW_FIELDS = 4
 @njit(parallel=True, cache=True)
 def rasterize_fwd(
     offsets, flat_ids, means2d, conics, colors, opacities, row_masks, width, height, tiles_x,
-    out_color, out_trans, out_last, out_alpha,
+    out_color, out_trans, out_last, out_alpha, backgrounds,
 ):  # fmt: skip
-    """Front-to-back compositing of every 16x16 tile (gsplat's forward rules, no background).
+    """Front-to-back compositing of every 16x16 tile (gsplat's forward rules), over a background or none.
 
     Each Gaussian updates the rows of the tile its box reaches that still hold an unsaturated pixel, a row at a
     time as one 16-lane value (:mod:`gaussedit_cpu.simd`); per pixel the arithmetic and the skip/stop rules are
@@ -530,24 +530,28 @@ def rasterize_fwd(
         means2d: (C * N, 2) float32; conics: (C * N, 3) float32 (a, b, c); colors: (C * N, D) float32;
             opacities: (C * N,) float32; row_masks: (M,) uint16 row masks per list position (:class:`TileBins`).
         width, height, tiles_x: image size and tiles per row.
-        out_color: (C, H, W, D) float32, written: sum of c alpha T.
+        out_color: (C, H, W, D) float32, written: sum of c alpha T, plus ``background (1 - alpha)`` when
+            ``backgrounds`` has rows (the float32 operations of :func:`gaussedit.render.core.finish_render`'s
+            blend, so the same bits as blending afterwards).
         out_trans: (C, H, W) float32, written: final transmittance.
         out_last: (C, H, W) int32, written: list position (into flat_ids) of the last contributing Gaussian,
             or -1.
         out_alpha: (C, H, W) float32, written: 1 - final transmittance.
+        backgrounds: (C, D) float32 background colour per camera, or (0, D): none.
     """
     none = np.zeros((0, 1), dtype=np.float32)
     for t in prange(offsets.shape[0] - 1):
         _fwd_tile(
             t, offsets, flat_ids, means2d, conics, colors, opacities, row_masks, width, height, tiles_x,
-            out_color, out_trans, out_last, out_alpha, 1, 0, none, out_color, out_alpha, False,
+            out_color, out_trans, out_last, out_alpha, 1, 0, none, out_color, out_alpha, False, backgrounds, none,
         )  # fmt: skip
 
 
 @njit(parallel=True, cache=True)
 def rasterize_fwd_prefix(
     offsets, flat_ids, means2d, conics, colors, opacities, row_masks, width, height, tiles_x,
-    out_color, out_trans, out_last, out_alpha, n_per_cam, prefix, p_colors, p_color, p_alpha,
+    out_color, out_trans, out_last, out_alpha, n_per_cam, prefix, p_colors, p_color, p_alpha, backgrounds,
+    p_backgrounds,
 ):  # fmt: skip
     """:func:`rasterize_fwd`, and in the same pass the render of the first ``prefix`` Gaussians of each camera
     alone with their own colours (the edit engine's context render of the untouched Gaussians).
@@ -560,12 +564,14 @@ def rasterize_fwd_prefix(
         offsets ... out_alpha: as :func:`rasterize_fwd`.
         n_per_cam, prefix: Gaussians per camera (N) and the prefix K (camera-local index below K).
         p_colors: (C * K, D') float32 colours of the prefix; p_color (C, H, W, D') and p_alpha (C, H, W)
-            float32, written: its render (no background) and alpha.
+            float32, written: its render and alpha.
+        backgrounds, p_backgrounds: (C, D) and (C, D') float32 backgrounds of the two renders, or no rows: none.
     """
     for t in prange(offsets.shape[0] - 1):
         _fwd_tile(
             t, offsets, flat_ids, means2d, conics, colors, opacities, row_masks, width, height, tiles_x,
             out_color, out_trans, out_last, out_alpha, n_per_cam, prefix, p_colors, p_color, p_alpha, True,
+            backgrounds, p_backgrounds,
         )  # fmt: skip
 
 
@@ -614,6 +620,7 @@ def _fwd_state(rows, cols, n_dims):
 def _fwd_tile(
     t, offsets, flat_ids, means2d, conics, colors, opacities, row_masks, width, height, tiles_x,
     out_color, out_trans, out_last, out_alpha, n_per_cam, prefix, p_colors, p_color, p_alpha, with_prefix,
+    backgrounds, p_backgrounds,
 ):  # fmt: skip
     """Tile t of :func:`rasterize_fwd` (and, ``with_prefix``, of the prefix render of :func:`rasterize_fwd_prefix`)."""
     n_tiles = tiles_x * ((height + TILE - 1) // TILE)
@@ -669,19 +676,25 @@ def _fwd_tile(
                 p_alive[r] = bits
                 if bits == 0:
                     p_rows_on &= ~(1 << r)
+    blend = backgrounds.shape[0] > 0
+    p_blend = p_backgrounds.shape[0] > 0
     for r in range(rows):
         for j in range(cols):
             p = r * WIDTH + j
             out_trans[cam, y0 + r, x0 + j] = st[FW_T + p]
-            out_alpha[cam, y0 + r, x0 + j] = ONE - st[FW_T + p]
+            alpha = ONE - st[FW_T + p]
+            out_alpha[cam, y0 + r, x0 + j] = alpha
             rel = st[FW_LAST + p]
             out_last[cam, y0 + r, x0 + j] = np.int32(start + int(rel)) if rel >= ZERO else np.int32(-1)
             for k in range(n_dims):
-                out_color[cam, y0 + r, x0 + j, k] = st[FW_ACC + k * LANES + p]
+                v = st[FW_ACC + k * LANES + p]
+                out_color[cam, y0 + r, x0 + j, k] = v + backgrounds[cam, k] * (ONE - alpha) if blend else v
             if with_prefix:
-                p_alpha[cam, y0 + r, x0 + j] = ONE - p_st[FW_T + p]
+                alpha = ONE - p_st[FW_T + p]
+                p_alpha[cam, y0 + r, x0 + j] = alpha
                 for k in range(p_dims):
-                    p_color[cam, y0 + r, x0 + j, k] = p_st[FW_ACC + k * LANES + p]
+                    v = p_st[FW_ACC + k * LANES + p]
+                    p_color[cam, y0 + r, x0 + j, k] = v + p_backgrounds[cam, k] * (ONE - alpha) if p_blend else v
 
 
 @njit(cache=True, inline="always")
@@ -716,7 +729,7 @@ def _colour_dot(st, q, colors, g):
 @njit(cache=True, inline="always")
 def _bwd_tile(
     t, offsets, flat_ids, means2d, conics, colors, opacities, row_masks, width, height, tiles_x,
-    trans_final, last_ids, v_color, v_alpha, slots, slot_of, n_per_cam, frozen, rgb,
+    trans_final, last_ids, v_color, v_alpha, slots, slot_of, n_per_cam, frozen, backgrounds, rgb,
 ):  # fmt: skip
     """The backward pass of tile t (see :func:`rasterize_bwd`); ``rgb`` selects the three-channel code."""
     n_tiles = tiles_x * ((height + TILE - 1) // TILE)
@@ -742,6 +755,7 @@ def _bwd_tile(
     for r in range(TILE):
         row_last[r] = -ONE
     max_last = -1
+    blend = backgrounds.shape[0] > 0
     for r in range(rows):
         for j in range(cols):
             p = r * WIDTH + j
@@ -751,7 +765,13 @@ def _bwd_tile(
             row_last[r] = max(row_last[r], rel)
             max_last = max(max_last, int(last))
             st[BW_T + p] = trans_final[cam, y0 + r, x0 + j]
-            st[BW_TFVA + p] = trans_final[cam, y0 + r, x0 + j] * v_alpha[cam, y0 + r, x0 + j]
+            v_al = v_alpha[cam, y0 + r, x0 + j]
+            if blend:  # colour + (1 - alpha) background: d colour / d alpha = -background
+                dot = v_color[cam, y0 + r, x0 + j, 0] * backgrounds[cam, 0]
+                for k in range(1, n_dims):
+                    dot = dot + v_color[cam, y0 + r, x0 + j, k] * backgrounds[cam, k]
+                v_al = v_al - dot
+            st[BW_TFVA + p] = trans_final[cam, y0 + r, x0 + j] * v_al
             for k in range(n_dims):
                 st[BW_G + k * LANES + p] = v_color[cam, y0 + r, x0 + j, k]
     for i in range(max(max_last + 1, start), stop):  # behind every pixel's last contribution
@@ -888,31 +908,31 @@ def _grad_rows(st, todo, fi, y0, my, adx2, bdx, c, op, colors, g, acc_col):
 @njit(cache=True)
 def _bwd_sums_rgb(
     t, offsets, flat_ids, means2d, conics, colors, opacities, row_masks, width, height, tiles_x,
-    trans_final, last_ids, v_color, v_alpha, slots, slot_of, n_per_cam, frozen,
+    trans_final, last_ids, v_color, v_alpha, slots, slot_of, n_per_cam, frozen, backgrounds,
 ):  # fmt: skip
     """The backward pass and gradient sums of tile t for three channels (see :func:`rasterize_bwd`)."""
     _bwd_tile(
         t, offsets, flat_ids, means2d, conics, colors, opacities, row_masks, width, height, tiles_x,
-        trans_final, last_ids, v_color, v_alpha, slots, slot_of, n_per_cam, frozen, True,
+        trans_final, last_ids, v_color, v_alpha, slots, slot_of, n_per_cam, frozen, backgrounds, True,
     )  # fmt: skip
 
 
 @njit(cache=True)
 def _bwd_sums(
     t, offsets, flat_ids, means2d, conics, colors, opacities, row_masks, width, height, tiles_x,
-    trans_final, last_ids, v_color, v_alpha, slots, slot_of, n_per_cam, frozen,
+    trans_final, last_ids, v_color, v_alpha, slots, slot_of, n_per_cam, frozen, backgrounds,
 ):  # fmt: skip
     """:func:`_bwd_sums_rgb` for any number of channels."""
     _bwd_tile(
         t, offsets, flat_ids, means2d, conics, colors, opacities, row_masks, width, height, tiles_x,
-        trans_final, last_ids, v_color, v_alpha, slots, slot_of, n_per_cam, frozen, False,
+        trans_final, last_ids, v_color, v_alpha, slots, slot_of, n_per_cam, frozen, backgrounds, False,
     )  # fmt: skip
 
 
 @njit(parallel=True, cache=True)
 def rasterize_bwd(
     offsets, flat_ids, means2d, conics, colors, opacities, row_masks, width, height, tiles_x,
-    trans_final, last_ids, v_color, v_alpha, slots, slot_of, n_per_cam=0, frozen=0,
+    trans_final, last_ids, v_color, v_alpha, slots, slot_of, n_per_cam, frozen, backgrounds,
 ):  # fmt: skip
     """Back-to-front gradient of :func:`rasterize_fwd`, one gradient slot per tile-Gaussian intersection.
 
@@ -938,6 +958,8 @@ def rasterize_bwd(
             conic a, b, c, opacity, colour...) of each intersection (zero where a Gaussian reaches no pixel), at
             row ``slot_of[i]`` for list position i (:class:`TileBins`: each pair's slots are contiguous).
         n_per_cam, frozen: Gaussians per camera (N) and the frozen prefix K of each camera's N.
+        backgrounds: the forward's (C, D) backgrounds, or (0, D): the alpha gradient of each pixel then also
+            takes the blend's part, ``-sum_k background_k d loss / d colour_k`` (channels added in order).
     """
     rgb = colors.shape[1] == 3
     for t in prange(offsets.shape[0] - 1):
@@ -946,12 +968,12 @@ def rasterize_bwd(
         if rgb:
             _bwd_sums_rgb(
                 t, offsets, flat_ids, means2d, conics, colors, opacities, row_masks, width, height, tiles_x,
-                trans_final, last_ids, v_color, v_alpha, slots, slot_of, n_per_cam, frozen,
+                trans_final, last_ids, v_color, v_alpha, slots, slot_of, n_per_cam, frozen, backgrounds,
             )  # fmt: skip
         else:
             _bwd_sums(
                 t, offsets, flat_ids, means2d, conics, colors, opacities, row_masks, width, height, tiles_x,
-                trans_final, last_ids, v_color, v_alpha, slots, slot_of, n_per_cam, frozen,
+                trans_final, last_ids, v_color, v_alpha, slots, slot_of, n_per_cam, frozen, backgrounds,
             )  # fmt: skip
 
 

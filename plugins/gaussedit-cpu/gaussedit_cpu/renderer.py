@@ -57,6 +57,11 @@ class CpuRendererConfig:
     one_pass_prefix: bool = True
 
 
+def _no_background(d: int) -> np.ndarray:
+    """The kernels' "no background" argument for D channels."""
+    return np.zeros((0, d), dtype=np.float32)
+
+
 def _np(t: Tensor) -> np.ndarray:
     """A C-contiguous float32 numpy view (or copy) of a tensor, detached."""
     return t.detach().to(torch.float32).contiguous().numpy()
@@ -66,20 +71,25 @@ class RasterizeToPixels(torch.autograd.Function):
     """Composite binned 2D Gaussians with the numba kernels; differentiable in means2d, conics, colours, opacities.
 
     ``forward(means2d (C, N, 2), conics (C, N, 3), colors (C, N, D), opacities (C, N), bins, grid, threads,
-    frozen=0, prefix_colors=None)`` returns colours (C, H, W, D) and alphas (C, H, W, 1), float32, without
-    background. ``bins`` is :func:`gaussedit_cpu.kernels.bin_tiles`'s :class:`~gaussedit_cpu.kernels.TileBins`,
+    frozen=0, prefix_colors=None, backgrounds=None, prefix_backgrounds=None)`` returns colours (C, H, W, D) and
+    alphas (C, H, W, 1), float32, blended over ``backgrounds`` ((C, D) float32 numpy, not differentiated) when
+    given, else without background. ``bins`` is :func:`gaussedit_cpu.kernels.bin_tiles`'s :class:`~gaussedit_cpu.kernels.TileBins`,
     ``grid`` is ``(width, height, tile_size, tiles_x, tiles_y)``, ``threads`` is ``(num_threads, chunk_size)``.
     ``frozen``: the first K of each camera's N Gaussians need no gradient; the backward skips their gradient work
     and returns zeros for them (their alphas and colours still enter the other Gaussians' gradients exactly).
     ``prefix_colors`` (C, K, D'): also return, non-differentiable, the colours (C, H, W, D') and alphas of the
     first K Gaussians alone with these colours, composited in the same pass
-    (:func:`gaussedit_cpu.kernels.rasterize_fwd_prefix`).
+    (:func:`gaussedit_cpu.kernels.rasterize_fwd_prefix`), over ``prefix_backgrounds`` when given.
     """
 
     @staticmethod
-    def forward(ctx, means2d, conics, colors, opacities, bins, grid, threads, frozen=0, prefix_colors=None):
+    def forward(
+        ctx, means2d, conics, colors, opacities, bins, grid, threads, frozen=0, prefix_colors=None,
+        backgrounds=None, prefix_backgrounds=None,
+    ):  # fmt: skip
         width, height, tile_size, tiles_x, tiles_y = grid
         c, n, d = colors.shape
+        bg = _no_background(d) if backgrounds is None else backgrounds
         m2d, con = _np(means2d).reshape(c * n, 2), _np(conics).reshape(c * n, 3)
         col, op = _np(colors).reshape(c * n, d), _np(opacities).reshape(c * n)
         out_color = np.empty((c, height, width, d), dtype=np.float32)
@@ -91,7 +101,7 @@ class RasterizeToPixels(torch.autograd.Function):
             if prefix_colors is None:
                 kernels.rasterize_fwd(
                     bins.offsets, bins.flat_ids, m2d, con, col, op, bins.rows, width, height, tiles_x,
-                    out_color, out_trans, out_last, out_alpha[..., 0],
+                    out_color, out_trans, out_last, out_alpha[..., 0], bg,
                 )  # fmt: skip
             else:
                 k, dp = prefix_colors.shape[1:]
@@ -100,12 +110,13 @@ class RasterizeToPixels(torch.autograd.Function):
                 kernels.rasterize_fwd_prefix(
                     bins.offsets, bins.flat_ids, m2d, con, col, op, bins.rows, width, height, tiles_x,
                     out_color, out_trans, out_last, out_alpha[..., 0], n, k,
-                    _np(prefix_colors).reshape(c * k, dp), p_color, p_alpha[..., 0],
+                    _np(prefix_colors).reshape(c * k, dp), p_color, p_alpha[..., 0], bg,
+                    _no_background(dp) if prefix_backgrounds is None else prefix_backgrounds,
                 )  # fmt: skip
                 prefix_out = (torch.from_numpy(p_color), torch.from_numpy(p_alpha))
                 ctx.mark_non_differentiable(*prefix_out)
         ctx.grid, ctx.threads, ctx.shape, ctx.frozen = grid, threads, (c, n, d), int(frozen)
-        ctx.arrays = (bins, m2d, con, col, op, out_trans, out_last)
+        ctx.arrays = (bins, m2d, con, col, op, out_trans, out_last, bg)
         ctx.dtypes = (means2d.dtype, conics.dtype, colors.dtype, opacities.dtype)
         ctx.set_materialize_grads(False)  # an output the loss does not use gets None, not a tensor of zeros
         return (torch.from_numpy(out_color), torch.from_numpy(out_alpha)) + prefix_out
@@ -114,14 +125,14 @@ class RasterizeToPixels(torch.autograd.Function):
     def backward(ctx, v_color, v_alpha, *prefix_grads):
         width, height, tile_size, tiles_x, tiles_y = ctx.grid
         c, n, d = ctx.shape
-        bins, m2d, con, col, op, trans, last = ctx.arrays
+        bins, m2d, con, col, op, trans, last, bg = ctx.arrays
         v_col_np = _np(v_color) if v_color is not None else np.zeros((c, height, width, d), np.float32)
         v_alpha_np = _np(v_alpha[..., 0]) if v_alpha is not None else np.zeros((c, height, width), np.float32)
         slots = np.empty((bins.flat_ids.shape[0], 6 + d), dtype=np.float32)  # written for non-frozen pairs
         with numba_threads(*ctx.threads):
             kernels.rasterize_bwd(
                 bins.offsets, bins.flat_ids, m2d, con, col, op, bins.rows, width, height, tiles_x,
-                trans, last, v_col_np, v_alpha_np, slots, bins.slot_of, n, ctx.frozen,
+                trans, last, v_col_np, v_alpha_np, slots, bins.slot_of, n, ctx.frozen, bg,
             )  # fmt: skip
         grads = (np.empty((c, n, 2), np.float32), np.empty((c, n, 3), np.float32), np.empty((c, n), np.float32))
         grads += (np.empty((c, n, d), np.float32),)
@@ -131,7 +142,7 @@ class RasterizeToPixels(torch.autograd.Function):
         v_means2d, v_conics, v_opacities, v_colors = (
             torch.from_numpy(a).to(t) for a, t in zip(grads, (dt[0], dt[1], dt[3], dt[2]))
         )
-        return v_means2d, v_conics, v_colors, v_opacities, None, None, None, None, None
+        return v_means2d, v_conics, v_colors, v_opacities, None, None, None, None, None, None, None
 
 
 class CpuRenderer(TileRasterizer):
@@ -149,6 +160,14 @@ class CpuRenderer(TileRasterizer):
         if self.config.chunk_size <= 0:
             raise RenderInputError(f"chunk_size {self.config.chunk_size} must be a positive number of tiles")
         self.tile_size = kernels.TILE
+
+    def blends_backgrounds(self, splats: Splats) -> bool:
+        """The kernels blend constant float32 backgrounds themselves (in the compositing pass, with the alpha
+        gradient that implies), so the renders need no torch pass over their pixels for it; a background that
+        needs a gradient, or float64 work, is left to :func:`~gaussedit.render.core.finish_render`."""
+        bg = splats.backgrounds
+        wants_grad = bg is not None and bg.requires_grad and torch.is_grad_enabled()
+        return bg is not None and not wants_grad and splats.colors.dtype == torch.float32
 
     def project(
         self,
@@ -202,10 +221,10 @@ class CpuRenderer(TileRasterizer):
             return super().composite_with_prefix(splats, prefix)
         with torch.no_grad():
             prefix_colors = prefix.colors.to(torch.float32)
-        main, prefix_out = self._composite(splats, prefix_colors)
+        main, prefix_out = self._composite(splats, prefix_colors, _background_array(self, prefix))
         return main, prefix_out
 
-    def _composite(self, splats: Splats, prefix_colors: Tensor | None):
+    def _composite(self, splats: Splats, prefix_colors: Tensor | None, prefix_backgrounds: np.ndarray | None = None):
         proj = splats.projection
         _check_cpu(proj.means2d)
         c, n = splats.opacities.shape
@@ -229,7 +248,7 @@ class CpuRenderer(TileRasterizer):
         grid = (splats.width, splats.height, splats.tile_size, splats.tiles_x, splats.tiles_y)
         outs = RasterizeToPixels.apply(
             proj.means2d, proj.conics, splats.colors, splats.opacities, bins, grid, self._threads,
-            getattr(splats, "frozen_rows", 0), prefix_colors,
+            getattr(splats, "frozen_rows", 0), prefix_colors, _background_array(self, splats), prefix_backgrounds,
         )
         out_dtype = splats.colors.dtype  # float32 unless the caller works in float64
         main = (outs[0].to(out_dtype), outs[1].to(out_dtype))
@@ -240,6 +259,13 @@ class CpuRenderer(TileRasterizer):
     @property
     def _threads(self) -> tuple[int | None, int]:
         return self.config.num_threads, self.config.chunk_size
+
+
+def _background_array(renderer: CpuRenderer, splats: Splats) -> np.ndarray | None:
+    """``splats.backgrounds`` as the kernels take it, when ``renderer`` blends them (else None)."""
+    if not renderer.blends_backgrounds(splats):
+        return None
+    return _np(splats.backgrounds).reshape(splats.num_cameras, -1)
 
 
 def _check_cpu(t: Tensor) -> None:
