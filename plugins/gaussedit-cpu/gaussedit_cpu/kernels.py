@@ -252,6 +252,30 @@ def _tile_rects(means2d, radii, tiles_x, tiles_y, rects, conics, opacities, boxe
 
 
 @njit(cache=True, nogil=True)
+def _camera_order(rects, depths, cam, isect_start, area_start, order):
+    """Camera ``cam``'s part of :func:`_depth_orders`: its pairs' ``isect_start`` (from ``area_start``) and its
+    listed pairs, front to back, into ``order`` (a slice of the right length)."""
+    n = depths.shape[1]
+    lo = cam * n
+    bits = depths[cam].view(np.uint32)
+    keys = np.empty(order.shape[0], dtype=np.uint32)
+    ids = np.empty(order.shape[0], dtype=np.int32)
+    total = area_start
+    k = 0
+    for g in range(n):
+        i = lo + g
+        isect_start[i] = total
+        area = (rects[i, 2] - rects[i, 0]) * (rects[i, 3] - rects[i, 1])
+        total += area
+        if area > 0:
+            b = bits[g]  # uint32 keys in the float order of the depths (the sign-flip trick)
+            keys[k] = b ^ np.uint32(0xFFFFFFFF) if b >> np.uint32(31) else b | np.uint32(0x80000000)
+            ids[k] = i
+            k += 1
+    order[:] = _radix_sort(keys, ids)
+
+
+@njit(parallel=True, cache=True)
 def _depth_orders(rects, depths):
     """The pairs with a non-empty rectangle, each camera's front to back (stable radix sort: ties by index).
 
@@ -263,29 +287,21 @@ def _depth_orders(rects, depths):
     n_cams, n = depths.shape
     isect_start = np.empty(n_cams * n + 1, dtype=np.int64)
     cam_start = np.zeros(n_cams + 1, dtype=np.int64)
-    keys = np.empty(n, dtype=np.uint32)
-    ids = np.empty(n_cams * n, dtype=np.int32)
-    total = 0
-    m = 0
+    area_start = np.zeros(n_cams + 1, dtype=np.int64)
     for cam in range(n_cams):
-        lo = cam * n
-        bits = depths[cam].view(np.uint32)
-        k = 0
-        for g in range(n):
-            i = lo + g
-            isect_start[i] = total
+        listed = 0
+        areas = 0
+        for i in range(cam * n, (cam + 1) * n):
             area = (rects[i, 2] - rects[i, 0]) * (rects[i, 3] - rects[i, 1])
-            total += area
-            if area > 0:
-                b = bits[g]  # uint32 keys in the float order of the depths (the sign-flip trick)
-                keys[k] = b ^ np.uint32(0xFFFFFFFF) if b >> np.uint32(31) else b | np.uint32(0x80000000)
-                ids[m + k] = i
-                k += 1
-        ids[m : m + k] = _radix_sort(keys[:k].copy(), ids[m : m + k].copy())
-        m += k
-        cam_start[cam + 1] = m
-    isect_start[n_cams * n] = total
-    order = ids[:m]
+            areas += area
+            listed += 1 if area > 0 else 0
+        cam_start[cam + 1] = cam_start[cam] + listed
+        area_start[cam + 1] = area_start[cam] + areas
+    order = np.empty(cam_start[n_cams], dtype=np.int32)
+    for cam in prange(n_cams):  # the cameras are independent: the same lists for any thread count
+        _camera_order(rects, depths, cam, isect_start, area_start[cam], order[cam_start[cam] : cam_start[cam + 1]])
+    isect_start[n_cams * n] = area_start[n_cams]
+    m = order.shape[0]
     sorted_rects = np.empty((m, 4), dtype=np.int32)
     for k in range(m):
         i = order[k]
@@ -392,7 +408,8 @@ def _bin(means2d, radii, depths, tiles_x, tiles_y, conics, opacities, prune):
     boxes = np.empty((n_cams * n if prune else 0, 4), dtype=np.int32)
     with chunk_size(GAUSSIAN_CHUNK):
         _tile_rects(means2d, radii, tiles_x, tiles_y, rects, conics, opacities, boxes, prune)
-    order, sorted_rects, cam_start, isect_start = _depth_orders(rects, depths)
+    with chunk_size(1):  # a camera at a time
+        order, sorted_rects, cam_start, isect_start = _depth_orders(rects, depths)
     counts = np.empty((n_cams, BIN_CHUNKS, n_tiles), dtype=np.int64)
     offsets = np.empty(n_cams * n_tiles + 1, dtype=np.int64)
     with chunk_size(1):
