@@ -110,6 +110,12 @@ MUTANTS = (
     Mutant("reduce-frozen-off-by-one", "gradient reduction: the first live Gaussian counted as frozen", KERNELS,
            (("            if g >= frozen:\n", "            if g > frozen:\n"),),
            ("tests/render/test_frozen_rows.py",)),
+    Mutant("power-clamp-too-low", "the exponent clamped where alphas still count (24 -> 4)", KERNELS,
+           (('POWER_MAX = F32(24.0)\n', 'POWER_MAX = F32(4.0)\n'),),
+           ("tests/render/test_render_exact.py",)),
+    Mutant("blend-no-alpha-gradient", "backgrounds blended in the kernels without their part of the alpha gradient",
+           KERNELS, (("                v_al = v_al - dot\n", "                v_al = v_al\n"),),
+           ("tests/render/test_blended_backgrounds.py", "tests/render/test_render_exact.py")),
 )
 
 
@@ -149,7 +155,10 @@ def check_imports(copy: Path, env: dict[str, str]) -> None:
 
 def run_tests(copy: Path, env: dict[str, str], tests: tuple[str, ...], workers: int, timeout: float):
     """(pytest exit code or None on timeout, seconds, the FAILED/ERROR lines of the summary)."""
-    cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "-n", str(workers), *tests]
+    # -x only in process: under pytest-xdist a run stopped at its first failure exits with 2 ("interrupted"),
+    # which would read as an error rather than a caught mutant
+    stop_first = ["-x"] if workers == 0 else []
+    cmd = [sys.executable, "-m", "pytest", *stop_first, "-q", "-p", "no:cacheprovider", "-n", str(workers), *tests]
     start = time.monotonic()
     try:
         proc = subprocess.run(cmd, cwd=copy, env=env, capture_output=True, text=True, timeout=timeout, check=False)
