@@ -31,7 +31,7 @@ Children run with ``OMP_WAIT_POLICY=PASSIVE`` unless it is set (as ``benchmarks/
 asserts nothing.
 
     .venv/bin/python benchmarks/edit.py [--iterations 30] [--warmup 5] [--quick]
-    .venv/bin/python benchmarks/edit.py --paper [--iterations 10] [--warmup 3] [--paths separate,fused] [--repeat 1]
+    .venv/bin/python benchmarks/edit.py --paper [--iterations 20] [--warmup 3] [--paths separate,fused] [--repeat 1]
         [--baseline-tree DIR] [--renderer cpu]   # DIR: other sources (e.g. git archive HEAD | tar -x -C DIR)
 """
 
@@ -305,7 +305,7 @@ def run_default(args: argparse.Namespace) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--iterations", type=int, default=None, help="timed iterations (30; --paper: 10)")
+    parser.add_argument("--iterations", type=int, default=None, help="timed iterations (30; --paper: 20)")
     parser.add_argument("--warmup", type=int, default=None, help="warm-up iterations (5; --paper: 3)")
     parser.add_argument("--size", type=int, default=128)
     parser.add_argument("--batch", type=int, default=4)
@@ -321,7 +321,7 @@ def main() -> None:
     args = parser.parse_args()
     paper = args.paper or args.paper_child
     if args.iterations is None:
-        args.iterations = 10 if paper else 30
+        args.iterations = 20 if paper else 30
     if args.warmup is None:
         args.warmup = 3 if paper else 5
     if args.quick:
