@@ -13,6 +13,7 @@ from pathlib import Path
 
 from gaussedit.cli.args import finite_float
 from gaussedit.errors import GaussEditError
+from gaussedit.scene.up_axis import UP_CHOICES
 
 logger = logging.getLogger(__name__)
 
@@ -44,7 +45,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "sphere:CX,CY,CZ,R or obb:CX,CY,CZ,HX,HY,HZ,QW,QX,QY,QZ")  # fmt: skip
     p.add_argument("--elevation", type=finite_float, default=20.0, help="camera elevation in degrees (default 20)")
     p.add_argument("--fov", type=finite_float, default=50.0, help="horizontal field of view in degrees (default 50)")
-    p.add_argument("--up", default="+z", choices=["+z", "-z", "+y", "-y", "+x", "-x"], help="world up axis (+z)")
+    p.add_argument("--up", default="auto", choices=UP_CHOICES,
+                   help="world up axis of the orbit (default auto: ORIGINAL's cameras, else estimated from it)")  # fmt: skip
     p.add_argument("--out", "-o", metavar="DIR", help=f"output folder (default: '{DEFAULT_OUT_NAME}' beside EDITED); "
                    "must be new or empty unless --force")  # fmt: skip
     p.add_argument("--force", action="store_true", help="write into a non-empty --out folder")

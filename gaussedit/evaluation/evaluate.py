@@ -296,7 +296,7 @@ def evaluate_scenes(
     roi: Any = None,
     elevation_deg: float = 20.0,
     fov_deg: float = 50.0,
-    up_axis: str = "+z",
+    up_axis: str = "auto",
     renderer: str | Renderer = "cpu",
     out_dir: str | os.PathLike[str] | None = None,
     force: bool = False,
@@ -325,7 +325,8 @@ def evaluate_scenes(
         center, radius: the orbit's (3,) centre and camera distance (either overrides what roi/bounds give).
         size: pixels per (square) view (>= 8).
         roi: an ROI spec string or table (``box:...``, ``sphere:...``, ``obb:...``) to centre the orbit on.
-        elevation_deg, fov_deg, up_axis: the orbit's elevation, horizontal field of view and world up axis.
+        elevation_deg, fov_deg, up_axis: the orbit's elevation, horizontal field of view and world up axis
+            ("auto": the original scene's, as ``gaussedit edit`` finds it: its cameras, else estimated from it).
         renderer: a renderer entry-point name or a built renderer (a name's scenes are moved to the CPU when it is
             ``cpu`` or ``torch``).
         out_dir: when given, write :data:`EVAL_FILES` there (refused when it is not empty, unless ``force``), after
@@ -354,8 +355,8 @@ def evaluate_scenes(
     for value, minimum, flag in checks:
         if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
             raise ConfigError(f"{flag} is {value!r}; expected an integer >= {minimum}")
-    if up_axis not in UP_AXES:
-        raise ConfigError(f"--up {up_axis!r} is not valid; expected one of {', '.join(UP_AXES)}")
+    if up_axis != "auto" and up_axis not in UP_AXES:
+        raise ConfigError(f"--up {up_axis!r} is not valid; expected auto or one of {', '.join(UP_AXES)}")
     out = check_eval_out_dir(out_dir, force=force) if out_dir is not None else None
 
     # everything the user can get wrong is checked before any rendering
@@ -371,6 +372,13 @@ def evaluate_scenes(
         ref_images = load_reference_image(reference)
     orig_scene, orig_path = _scene(original, "original")
     edit_scene, edit_path = _scene(edited, "edited")
+    up_source = "given"
+    if up_axis == "auto":  # the original scene's, as edit, render and ui find it
+        from gaussedit.io.scene_source import detect_scene_up
+
+        up = detect_scene_up(None if isinstance(original, Gaussians) else original, orig_scene)
+        up_axis, up_source = up.axis, up.source
+        logger.info("up axis %s", up.describe())
     if isinstance(renderer, str):
         renderer_name = renderer
         render_impl = Registry().create("renderer", renderer)
@@ -433,6 +441,7 @@ def evaluate_scenes(
             "elevation_deg": float(elevation_deg),
             "fov_deg": float(fov_deg),
             "up_axis": up_axis,
+            "up_from": up_source,
             "center": orbit_center.tolist(),
             "radius": orbit_radius,
             "orbit_from": source,

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import torch
 from PIL import Image
+from scene_turns import rotated, rotation_to
 
 from gaussedit.cli.main import main
 from gaussedit.errors import ConfigError, GaussEditError
@@ -120,6 +121,20 @@ def test_evaluate_scenes_in_memory_with_reference(tmp_path):
                         encoders={"clip": "mock-clip", "dino": "mock-clip"})  # fmt: skip
     with pytest.raises(GaussEditError, match="no Gaussians"):
         evaluate_scenes(blue.gaussians.subset(slice(0, 0)), red.gaussians, prompt_original="a", prompt_edit="b")
+
+
+def test_the_orbit_turns_about_the_original_scenes_up_axis():
+    """--up auto (the default) takes the original scene's up axis as edit and render do: a -y-up capture gets
+    upright views without a flag; an explicit axis is used as given."""
+    turn = rotation_to("-y")
+    blue, red = cube_on_ground(), cube_on_ground(cube_rgb=(1.0, 0.0, 0.0))
+    kwargs = {"prompt_original": "a blue cube", "prompt_edit": "a red cube", "views": 2, "size": 16}
+    report = evaluate_scenes(rotated(blue.gaussians, turn), rotated(red.gaussians, turn), **kwargs)
+    assert (report["views"]["up_axis"], report["views"]["up_from"]) == ("-y", "scene")
+    given = evaluate_scenes(rotated(blue.gaussians, turn), rotated(red.gaussians, turn), up_axis="+z", **kwargs)
+    assert (given["views"]["up_axis"], given["views"]["up_from"]) == ("+z", "given")
+    with pytest.raises(ConfigError, match="expected auto or one of"):
+        evaluate_scenes(blue.gaussians, red.gaussians, up_axis="up", **kwargs)
 
 
 def test_two_real_scenes(shared_data, tmp_path, capsys):
