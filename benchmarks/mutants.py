@@ -45,14 +45,15 @@ class Mutant:
     tests: tuple[str, ...]  # test files that must catch it
 
 
-KERNELS = "plugins/gaussedit-cpu/gaussedit_cpu/kernels.py"
+BACKWARD = "plugins/gaussedit-cpu/gaussedit_cpu/backward.py"
+TILE_MATH = "plugins/gaussedit-cpu/gaussedit_cpu/tile_math.py"
 SIMD = "plugins/gaussedit-cpu/gaussedit_cpu/simd.py"
 BWD_TERMS = "        v_s, v_al = _grad_terms(st, q, vis, m, ok, ra, t_now, fac, simd.fma(c2, g2, simd.fma(c1, g1, c0 * g0)))\n"
 CPU_VS_TORCH = "tests/render/test_render_cpu_vs_torch.py"
 
 MUTANTS = (
     # ---- issue 16: caught from the start
-    Mutant("bwd-sign", "rasterizer backward: sign of d alpha / d sigma flipped", KERNELS,
+    Mutant("bwd-sign", "rasterizer backward: sign of d alpha / d sigma flipped", BACKWARD,
            (("    return m * v_al, v_al\n", "    return -m * v_al, v_al\n"),), (CPU_VS_TORCH,)),
     Mutant("obb-transposed", "oriented box: rotation transposed in contains()", "gaussedit/edit/roi.py",
            (("local = (p - self._center.to(p.device)) @ self._rotation.to(p.device)",
@@ -92,29 +93,29 @@ MUTANTS = (
     Mutant("render-no-background", "gaussedit render ignores --background", "gaussedit/cli/cmd_render.py",
            (("backgrounds=background[None].to(scene.dtype)", "backgrounds=None"),),
            ("tests/cli/test_render_views.py",)),
-    Mutant("bwd-sum-last-row", "backward gradient sums skip the last row of a block", KERNELS,
+    Mutant("bwd-sum-last-row", "backward gradient sums skip the last row of a block", BACKWARD,
            ((BWD_TERMS, BWD_TERMS + "        if todo == 0:\n            break\n"),),
            (CPU_VS_TORCH,)),
     Mutant("bwd-sum-lane", "backward gradient sums count one lane of each pair twice and the other never", SIMD,
            (("odd = builder.shuffle_vector(both, both, ir.Constant(i32x8, list(range(1, 16, 2))))",
              "odd = builder.shuffle_vector(both, both, ir.Constant(i32x8, list(range(0, 16, 2))))"),),
            (CPU_VS_TORCH,)),
-    Mutant("bwd-reassoc", "backward gradient sums compiled with fast-math again", KERNELS,
+    Mutant("bwd-reassoc", "backward gradient sums compiled with fast-math again", BACKWARD,
            (('@njit(cache=True)\ndef _bwd_sums_rgb(', '@njit(cache=True, fastmath=True)\ndef _bwd_sums_rgb('),),
            ("tests/render/test_render_exact.py", "tests/e2e/test_numba_cache_determinism.py")),
     # ---- issue 14: frozen rows
-    Mutant("bwd-frozen-no-transmittance", "backward: frozen Gaussians skip pass A (T and the colour behind)", KERNELS,
+    Mutant("bwd-frozen-no-transmittance", "backward: frozen Gaussians skip pass A (T and the colour behind)", BACKWARD,
            (("                fac = _pass_a(st, q, fi, my - _row_y(y0, r), adx2, bdx, c, op)[5]\n",
              "                continue\n"),),
            ("tests/render/test_frozen_rows.py",)),
-    Mutant("reduce-frozen-off-by-one", "gradient reduction: the first live Gaussian counted as frozen", KERNELS,
+    Mutant("reduce-frozen-off-by-one", "gradient reduction: the first live Gaussian counted as frozen", BACKWARD,
            (("            if g >= frozen:\n", "            if g > frozen:\n"),),
            ("tests/render/test_frozen_rows.py",)),
-    Mutant("power-clamp-too-low", "the exponent clamped where alphas still count (24 -> 4)", KERNELS,
+    Mutant("power-clamp-too-low", "the exponent clamped where alphas still count (24 -> 4)", TILE_MATH,
            (('POWER_MAX = F32(24.0)\n', 'POWER_MAX = F32(4.0)\n'),),
            ("tests/render/test_render_exact.py",)),
     Mutant("blend-no-alpha-gradient", "backgrounds blended in the kernels without their part of the alpha gradient",
-           KERNELS, (("                v_al = v_al - dot\n", "                v_al = v_al\n"),),
+           BACKWARD, (("                v_al = v_al - dot\n", "                v_al = v_al\n"),),
            ("tests/render/test_blended_backgrounds.py", "tests/render/test_render_exact.py")),
 )
 

@@ -57,7 +57,7 @@ def test_cold_and_warm_numba_cache_give_the_same_bytes(demo_scene, demo_scene_fi
     _edit(demo_scene_file, demo_scene.roi_spec, cold, cache)  # compiles every kernel it runs, fills the cache
     written = _cache_files(cache)
     kernels = {name.split("/")[-1].split("-")[0] for name in written}
-    assert {"kernels.rasterize_bwd", "kernels._bwd_sums_rgb", "projection.project_bwd"} <= kernels, sorted(kernels)
+    assert {"backward.rasterize_bwd", "backward._bwd_sums_rgb", "projection.project_bwd"} <= kernels, sorted(kernels)
 
     _edit(demo_scene_file, demo_scene.roi_spec, warm, cache)  # loads them all
     assert _cache_files(cache) == written, "the warm run compiled kernels again instead of loading them"
