@@ -166,8 +166,8 @@ class CpuRenderer(TileRasterizer):
         gradient that implies), so the renders need no torch pass over their pixels for it; a background that
         needs a gradient, or float64 work, is left to :func:`~gaussedit.render.core.finish_render`."""
         bg = splats.backgrounds
-        wants_grad = bg is not None and bg.requires_grad and torch.is_grad_enabled()
-        return bg is not None and not wants_grad and splats.colors.dtype == torch.float32
+        # (not the grad mode: the core decides before compositing, which may run under no_grad for a prefix)
+        return bg is not None and not bg.requires_grad and splats.colors.dtype == torch.float32
 
     def project(
         self,
