@@ -148,6 +148,7 @@ CASES: list[tuple[str, list[str], str]] = [
     ("learn-existing-out", _with(LEARN, "--out", "other.ply"), r"other\.ply"),
     ("eval-missing-edited", [*EVAL[:2], "nope.ply", *EVAL[3:]], r"nope\.ply"),
     ("eval-fov-inf", _with(EVAL, "--fov", "inf"), r"--fov"),
+    ("eval-up-unknown", _with(EVAL, "--up", "sideways"), r"--up.*invalid choice"),
     ("eval-encoders-not-utf8", _with(EVAL, "--encoders", "latin1.toml"), r"latin1\.toml: not UTF-8"),
     ("mesh-resolution-tiny", _with(MESH, "--resolution", "2"), r"resolution"),
     ("mesh-level-nan", _with(MESH, "--level", "nan"), r"--level"),

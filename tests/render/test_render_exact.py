@@ -63,7 +63,7 @@ def lane_sum(v):
 
 
 def tile_rows(box, x0, y0):
-    """The rows of the tile a Gaussian's pixel box reaches (kernels._tile_rows)."""
+    """The rows of the tile a Gaussian's pixel box reaches (the row masks of binning._fill_tiles)."""
     if box[1] < x0 or box[0] > x0 + TILE - 1:
         return []
     return list(range(max(box[2] - y0, 0), min(box[3] - y0, TILE - 1) + 1))

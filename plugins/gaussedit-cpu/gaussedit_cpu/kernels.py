@@ -50,25 +50,17 @@ operations one at a time, bit for bit.
 
 from __future__ import annotations
 
-from gaussedit_cpu.backward import (  # noqa: F401 (the kernels' names, in one place)
+from gaussedit_cpu.backward import (  # noqa: F401 (the kernels' public names, in one place)
     BW_BG,
     BW_FIELDS,
     BW_G,
     BW_LAST,
     BW_T,
     BW_TFVA,
-    _bwd_sums,
-    _bwd_sums_rgb,
-    _bwd_tile,
-    _colour_dot,
-    _grad_rows,
-    _grad_rows_rgb,
-    _grad_terms,
-    _pass_a,
     rasterize_bwd,
     reduce_slots,
 )
-from gaussedit_cpu.binning import (  # noqa: F401 (the kernels' names, in one place)
+from gaussedit_cpu.binning import (  # noqa: F401 (the kernels' public names, in one place)
     BIN_CHUNKS,
     BOX_LIMIT,
     INV_TILE,
@@ -79,34 +71,20 @@ from gaussedit_cpu.binning import (  # noqa: F401 (the kernels' names, in one pl
     SPAN_PAD,
     SPAN_REL,
     TileBins,
-    _bin,
-    _camera_order,
-    _count_tiles,
-    _depth_orders,
-    _fill_tiles,
-    _log_bound,
-    _pixel_box,
-    _radix_sort,
-    _tile_cursors,
-    _tile_rect,
-    _tile_rects,
     bin_gaussians,
     bin_tiles,
     sortable_depth_keys,
     stable_argsort_u32,
 )
-from gaussedit_cpu.forward import (  # noqa: F401 (the kernels' names, in one place)
+from gaussedit_cpu.forward import (  # noqa: F401 (the kernels' public names, in one place)
     FW_ACC,
     FW_FIELDS,
     FW_LAST,
     FW_T,
-    _fwd_state,
-    _fwd_tile,
-    _fwd_update,
     rasterize_fwd,
     rasterize_fwd_prefix,
 )
-from gaussedit_cpu.tile_math import (  # noqa: F401 (the kernels' names, in one place)
+from gaussedit_cpu.tile_math import (  # noqa: F401 (the kernels' public names, in one place)
     ALPHA_MAX,
     ALPHA_MIN,
     EXP_HI,
@@ -134,10 +112,5 @@ from gaussedit_cpu.tile_math import (  # noqa: F401 (the kernels' names, in one 
     TWO,
     WIDTH,
     ZERO,
-    _aligned_zeros,
-    _alpha,
-    _power,
-    _row_y,
-    _tile_origin,
     fast_exp,
 )
