@@ -22,7 +22,6 @@ seconds without weights. Weights come from a seeded generator: the same seed bui
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Iterable
@@ -31,6 +30,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from gaussedit.models.tokenizer import bytes_to_unicode, write_clip_tokenizer_files
+
 TINY_WORDS = (
     "a", "an", "the", "of", "on", "in", "with", "photo", "horse", "dog", "cat", "stone", "stands", "red", "blue",
     "green", "sphere", "cube", "chair", "scene", "front", "side", "back", "view", "overhead",
@@ -38,27 +39,13 @@ TINY_WORDS = (
 """Words that get a single token in the tiny vocabulary (others split into byte pieces)."""
 
 
-def _bytes_to_unicode() -> dict[int, str]:
-    """GPT-2/CLIP's reversible byte -> printable character table."""
-    printable = list(range(ord("!"), ord("~") + 1)) + list(range(ord("¡"), ord("¬") + 1))
-    printable += list(range(ord("®"), ord("ÿ") + 1))
-    chars = printable[:]
-    extra = 0
-    for b in range(256):
-        if b not in printable:
-            printable.append(b)
-            chars.append(256 + extra)
-            extra += 1
-    return dict(zip(printable, (chr(c) for c in chars)))
-
-
 def tiny_clip_vocab(words: Iterable[str] = TINY_WORDS) -> tuple[dict[str, int], list[tuple[str, str]]]:
     """(vocab, merges) of a tiny CLIP BPE: bytes, bytes + ``</w>``, one merge chain per word, then specials."""
-    symbols = list(_bytes_to_unicode().values())
+    symbols = list(bytes_to_unicode().values())
     tokens = symbols + [s + "</w>" for s in symbols]
     merges: list[tuple[str, str]] = []
     seen = set(tokens)
-    byte_map = _bytes_to_unicode()
+    byte_map = bytes_to_unicode()
     for word in words:
         pieces = [byte_map[b] for b in word.lower().encode("utf-8")]
         pieces[-1] += "</w>"
@@ -81,21 +68,8 @@ def write_tiny_clip_tokenizer(
 
     ``pad_token`` "<|endoftext|>" is SD 1.x's choice, "!" SD 2.x's. Returns the folder.
     """
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
     vocab, merges = tiny_clip_vocab(words)
-    (folder / "vocab.json").write_text(json.dumps(vocab, ensure_ascii=False), encoding="utf-8")
-    (folder / "merges.txt").write_text("#version: 0.2\n" + "".join(f"{a} {b}\n" for a, b in merges), encoding="utf-8")
-    special = {
-        "bos_token": {"content": "<|startoftext|>", "lstrip": False, "normalized": True},
-        "eos_token": {"content": "<|endoftext|>", "lstrip": False, "normalized": True},
-        "unk_token": {"content": "<|endoftext|>", "lstrip": False, "normalized": True},
-        "pad_token": pad_token,
-    }
-    (folder / "special_tokens_map.json").write_text(json.dumps(special), encoding="utf-8")
-    config = {"model_max_length": max_length, "do_lower_case": True, "tokenizer_class": "CLIPTokenizer", **special}
-    (folder / "tokenizer_config.json").write_text(json.dumps(config), encoding="utf-8")
-    return folder
+    return write_clip_tokenizer_files(folder, vocab, merges, max_length=max_length, pad_token=pad_token)
 
 
 def seeded_(module: nn.Module, seed: int, scale: float = 1.0) -> nn.Module:

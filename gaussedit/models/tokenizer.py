@@ -39,6 +39,58 @@ DEFAULT_SPECIAL = {
 """CLIP's special tokens when the config files do not name them (SD 1.x's tokenizer)."""
 
 
+def bytes_to_unicode() -> dict[int, str]:
+    """GPT-2/CLIP's reversible byte -> printable character table (the byte-level BPE's 256-symbol alphabet)."""
+    printable = list(range(ord("!"), ord("~") + 1)) + list(range(ord("¡"), ord("¬") + 1))
+    printable += list(range(ord("®"), ord("ÿ") + 1))
+    chars = printable[:]
+    extra = 0
+    for b in range(256):
+        if b not in printable:
+            printable.append(b)
+            chars.append(256 + extra)
+            extra += 1
+    return dict(zip(printable, (chr(c) for c in chars)))
+
+
+def clip_vocab_from_merges(merges: list[tuple[str, str]]) -> dict[str, int]:
+    """CLIP's vocabulary as its own ``SimpleTokenizer`` builds it from the merges: the 256 byte symbols, the same
+    with ``</w>``, one token per merge (in merge order), then ``<|startoftext|>`` and ``<|endoftext|>``."""
+    symbols = list(bytes_to_unicode().values())
+    tokens = symbols + [s + "</w>" for s in symbols] + [a + b for a, b in merges]
+    tokens += ["<|startoftext|>", "<|endoftext|>"]
+    return {t: i for i, t in enumerate(tokens)}
+
+
+def write_clip_tokenizer_files(
+    folder: str | Path,
+    vocab: dict[str, int],
+    merges: list[tuple[str, str]],
+    *,
+    max_length: int = 77,
+    pad_token: str = "<|endoftext|>",
+) -> Path:
+    """Write ``vocab.json``, ``merges.txt``, ``tokenizer_config.json`` and ``special_tokens_map.json`` in the
+    layout of a diffusers/transformers ``CLIPTokenizer`` folder. ``pad_token`` "<|endoftext|>" is SD 1.x's
+    choice, "!" SD 2.x's. Returns the folder."""
+    import json
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "vocab.json").write_text(json.dumps(vocab, ensure_ascii=False), encoding="utf-8")
+    (folder / "merges.txt").write_text("#version: 0.2\n" + "".join(f"{a} {b}\n" for a, b in merges), encoding="utf-8")
+    special = {
+        "bos_token": {"content": "<|startoftext|>", "lstrip": False, "normalized": True},
+        "eos_token": {"content": "<|endoftext|>", "lstrip": False, "normalized": True},
+        "unk_token": {"content": "<|endoftext|>", "lstrip": False, "normalized": True},
+        "pad_token": pad_token,
+    }
+    (folder / "special_tokens_map.json").write_text(json.dumps(special), encoding="utf-8")
+    config = {"model_max_length": max_length, "do_lower_case": True, "tokenizer_class": "CLIPTokenizer", **special}
+    (folder / "tokenizer_config.json").write_text(json.dumps(config), encoding="utf-8")
+    return folder
+
+
 def _token_text(value: Any) -> str | None:
     """A special token as the config files write it: a string or ``{"content": ...}`` (an AddedToken)."""
     if isinstance(value, dict):

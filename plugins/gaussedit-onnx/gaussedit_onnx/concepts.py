@@ -507,14 +507,12 @@ class OnnxConceptSupport:
         return self._unet_graph
 
     def _session(self, name: str, label: str, initializers: Mapping[str, np.ndarray], bake: bool = True) -> Any:
-        from gaussedit_onnx.session import OnnxSession
+        from gaussedit_onnx.session import OnnxSession, session_options
 
         return OnnxSession(
             self.export.models[name],
             label=label,
-            providers=self.config.providers,
-            intra_op_threads=self.config.intra_op_threads,
-            inter_op_threads=self.config.inter_op_threads,
+            **session_options(self.config),
             initializers=initializers,
             disabled_optimizers=() if bake else BAKING_OPTIMIZERS,
         )
@@ -660,7 +658,8 @@ class OnnxConceptSupport:
                 takes inputs beyond sample/timestep/encoder_hidden_states, or the token is already in the
                 vocabulary; a twin that disagrees with onnxruntime (:class:`~gaussedit_onnx.twin.TwinMismatchError`).
         """
-        from gaussedit_onnx.models import OnnxTextEncoder, OnnxUNet, _padded, run_in_batches
+        from gaussedit_onnx.batching import padded, run_in_batches
+        from gaussedit_onnx.models import OnnxTextEncoder, OnnxUNet
 
         if rows != 1:
             raise ConfigError(f"rows is {rows}; sd-onnx learns one embedding row per concept token (rows = 1)")
@@ -711,7 +710,7 @@ class OnnxConceptSupport:
             ids = ids.to(device=device, dtype=ids_dtype)
 
             def run(sel: slice, pad: int) -> Tensor:
-                feeds = {"input_ids": _padded(ids[sel], pad)}
+                feeds = {"input_ids": padded(ids[sel], pad)}
                 return text_twin.run(feeds, overrides={name: ext_table})[encoder.output]
 
             return run_in_batches(ids.shape[0], encoder.batch, run)
@@ -723,7 +722,7 @@ class OnnxConceptSupport:
 
             def rows_out(x: Tensor, t: Tensor, c: Tensor) -> Tensor:
                 def run(sel: slice, pad: int) -> Tensor:
-                    feeds = unet._feeds(_padded(x[sel], pad), _padded(t[sel], pad), _padded(c[sel], pad), None)
+                    feeds = unet._feeds(padded(x[sel], pad), padded(t[sel], pad), padded(c[sel], pad), None)
                     feeds["timestep"] = feeds["timestep"].to(device=device, dtype=t_dtype)
                     return unet_twin.run(feeds, overrides=overrides)[unet.output]
 

@@ -64,6 +64,7 @@ from gaussedit.errors import ConfigError
 from gaussedit.models.files import read_json_object
 from gaussedit.models.tokenizer import ClipTokenizer, load_clip_tokenizer
 from gaussedit.registry.spec import BuildContext, ComponentSpec
+from gaussedit_onnx.batching import padded, run_in_batches
 from gaussedit_onnx.fingerprint import files_fingerprint
 from gaussedit_onnx.layout import check_external_data
 from gaussedit_onnx.session import OnnxSession, TensorSpec
@@ -424,22 +425,6 @@ def _run(session: OnnxSession, feeds: Mapping[str, Any], output: str) -> Tensor:
         ) from None
 
 
-def _chunks(rows: int, static: int | None, max_batch: int, run: Callable[[slice, int], Tensor]) -> Tensor:
-    """Concatenate ``run(rows_slice, pad)`` over chunks: the static batch (``pad`` rows to append, repeating
-    the last one; dropped here) or at most ``max_batch`` rows (``pad`` 0)."""
-    size = static or max_batch
-    outs = []
-    for start in range(0, rows, size):
-        stop = min(start + size, rows)
-        pad = static - (stop - start) if static else 0
-        outs.append(run(slice(start, stop), pad)[: stop - start])
-    return torch.cat(outs)
-
-
-def _padded(x: Tensor, pad: int) -> Tensor:
-    return torch.cat([x, x[-1:].expand(pad, *x.shape[1:])]) if pad else x
-
-
 def _embeddings(out: Tensor, rows: int, session: OnnxSession, name: str) -> Tensor:
     if out.ndim != 2 or out.shape[0] != rows:
         raise ConfigError(
@@ -634,12 +619,13 @@ class OnnxClipEncoder:
         extra = self.text.dummy() if self.layout == "joint" else {}
 
         def run(part: slice, pad: int) -> Tensor:
-            feeds = {**extra, "pixel_values": _padded(pixels[part], pad)}
+            feeds = {**extra, "pixel_values": padded(pixels[part], pad)}
             return _embeddings(
                 _run(self.vision_session, feeds, name), part.stop - part.start + pad, self.vision_session, name
             )
 
-        return _chunks(rows, self.image.batch, self.config.max_batch, run).to(self.device)
+        out = run_in_batches(rows, self.image.batch or self.config.max_batch, run, static=bool(self.image.batch))
+        return out.to(self.device)
 
     @torch.no_grad()
     def embed_texts(self, texts: list[str]) -> Tensor:
@@ -652,12 +638,13 @@ class OnnxClipEncoder:
         name = self.text_output.name
 
         def run(part: slice, pad: int) -> Tensor:
-            feeds = {**extra, **self.text.feeds(_padded(ids[part], pad), _padded(mask[part], pad))}
+            feeds = {**extra, **self.text.feeds(padded(ids[part], pad), padded(mask[part], pad))}
             return _embeddings(
                 _run(self.text_session, feeds, name), part.stop - part.start + pad, self.text_session, name
             )
 
-        return _chunks(len(texts), self.text.batch, self.config.max_batch, run).to(self.device)
+        out = run_in_batches(len(texts), self.text.batch or self.config.max_batch, run, static=bool(self.text.batch))
+        return out.to(self.device)
 
     def _empty(self, spec: TensorSpec, probe: Callable[[], Tensor]) -> Tensor:
         dim = self._dim(spec)
@@ -737,7 +724,7 @@ class OnnxDinoEncoder:
             return torch.zeros(0, dim, dtype=torch.float32, device=self.device)
 
         def run(part: slice, pad: int) -> Tensor:
-            out = _run(self.session, {"pixel_values": _padded(pixels[part], pad)}, self.output)
+            out = _run(self.session, {"pixel_values": padded(pixels[part], pad)}, self.output)
             n = part.stop - part.start + pad
             if self.output == "last_hidden_state":
                 if out.ndim != 3 or out.shape[0] != n:
@@ -748,7 +735,8 @@ class OnnxDinoEncoder:
                 out = out[:, 0]
             return _embeddings(out, n, self.session, self.output)
 
-        return _chunks(rows, self.image.batch, self.config.max_batch, run).to(self.device)
+        out = run_in_batches(rows, self.image.batch or self.config.max_batch, run, static=bool(self.image.batch))
+        return out.to(self.device)
 
     def embed_texts(self, texts: list[str]) -> Tensor:
         """Always raises: DINO has no text tower."""

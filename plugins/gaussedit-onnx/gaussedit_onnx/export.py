@@ -70,6 +70,11 @@ def export_module(
 ) -> Path:
     """``torch.onnx.export`` (TorchScript exporter, as diffusers' and optimum's scripts) to ``path``.
 
+    The exporter writes into a scratch folder beside ``path`` (a model over 2 GiB comes out of it as one file per
+    tensor); the graph is then saved to ``path`` with its weights inline or, with ``external_data``, in that one
+    file, and the scratch folder is removed. So the folder holds only files the graph references
+    (:func:`referenced_files`). Peak memory: the module, plus one copy of its weights while the graph is saved.
+
     Args:
         module: in eval mode; exported as traced with ``args``.
         input_names, output_names: the graph's names.
@@ -77,34 +82,65 @@ def export_module(
         external_data: store every initializer in this file beside ``path`` (``weights.pb`` / ``model.onnx_data``).
         opset: ONNX opset.
     """
+    import shutil
+    import tempfile
+
     import onnx
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the exporter's deprecation and tracer warnings
-        torch.onnx.export(
-            module.eval(),
-            tuple(args),
-            str(path),
-            input_names=list(input_names),
-            output_names=list(output_names),
-            dynamic_axes=dynamic_axes or {},
-            opset_version=opset,
-            do_constant_folding=True,
-            dynamo=False,
-        )
-    if external_data is not None:
-        model = onnx.load(str(path))
-        onnx.save_model(
-            model,
-            str(path),
-            save_as_external_data=True,
-            all_tensors_to_one_file=True,
-            location=external_data,
-            size_threshold=0,
-        )
+    scratch = Path(tempfile.mkdtemp(prefix=".export-", dir=path.parent))
+    try:
+        traced = scratch / "model.onnx"
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the exporter's deprecation and tracer warnings
+            torch.onnx.export(
+                module.eval(),
+                tuple(args),
+                str(traced),
+                input_names=list(input_names),
+                output_names=list(output_names),
+                dynamic_axes=dynamic_axes or {},
+                opset_version=opset,
+                do_constant_folding=True,
+                dynamo=False,
+            )
+        if external_data is None and not any(p.name != traced.name for p in scratch.iterdir()):
+            traced.replace(path)
+        else:
+            model = onnx.load(str(traced))  # reads per-tensor files too
+            for stale in (path, path.parent / external_data) if external_data else (path,):
+                stale.unlink(missing_ok=True)
+            onnx.save_model(
+                model,
+                str(path),
+                save_as_external_data=external_data is not None,
+                all_tensors_to_one_file=True,
+                location=external_data,
+                size_threshold=0,
+            )
+            if external_data is not None:  # onnx writes the data file owner-only; give it the graph's mode
+                (path.parent / external_data).chmod(path.stat().st_mode & 0o777)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
     return path
+
+
+def referenced_files(model_path: str | Path) -> set[Path]:
+    """``model_path`` and the external-data files its initializers name (read from the graph, not the data)."""
+    import onnx
+
+    model_path = Path(model_path)
+    model = onnx.load(str(model_path), load_external_data=False)
+    files = {model_path}
+    tensors = list(model.graph.initializer)
+    tensors += [a.t for n in model.graph.node for a in n.attribute if a.type == onnx.AttributeProto.TENSOR]
+    for tensor in tensors:
+        if tensor.data_location == onnx.TensorProto.EXTERNAL:
+            location = next((e.value for e in tensor.external_data if e.key == "location"), None)
+            if location:
+                files.add(model_path.parent / location)
+    return files
 
 
 class SampledEncoder(nn.Module):

@@ -39,6 +39,7 @@ from torch import Tensor
 
 from gaussedit.cameras.camera import Cameras
 from gaussedit.errors import ConfigError
+from gaussedit.memory import GIB, measure_peak
 from gaussedit.models.mvdream import CAMERA_DIM, mvdream_camera_from_context
 from gaussedit.models.prediction import check_prediction_type, epsilon_from_prediction
 from gaussedit.models.tokenizer import ClipTokenizer, load_clip_tokenizer
@@ -46,11 +47,12 @@ from gaussedit.models.torch_modules import SD15_SCALING_FACTOR, LatentScaling, M
 from gaussedit.protocols import DiffusionModel
 from gaussedit.registry.spec import BuildContext, ComponentSpec
 from gaussedit.samplers.schedule import SCHEDULE_KEYS, STABLE_DIFFUSION_SCHEDULE, NoiseSchedule
+from gaussedit_onnx.batching import MIN_ROW_COST, RowBudget, padded, run_in_batches
 from gaussedit_onnx.concepts import OnnxConceptSupport, export_fingerprint
 from gaussedit_onnx.decoded_target import DecodedTargetEncoder
 from gaussedit_onnx.graph import load_model, without_random_ops
 from gaussedit_onnx.layout import ACCEPTED_LAYOUTS, ExportFolder, find_export
-from gaussedit_onnx.session import OnnxSession, TensorSpec
+from gaussedit_onnx.session import OnnxSession, TensorSpec, session_options
 
 logger = logging.getLogger(__name__)
 
@@ -74,6 +76,19 @@ class OnnxModelConfig:
         verify_twin: check the twin against onnxruntime on a probe image at load (refused beyond the tolerance).
         twin_rtol: the relative difference the check allows for an fp32 graph.
         twin_rtol_fp16: the same for an fp16 graph (the twin computes in float32, onnxruntime in half precision).
+        unet_batch: rows per UNet call (a CFG step of B images is 2B rows); None: as many as fit in the memory
+            budget, from the per-row cost measured on the first call of each latent size (docs/models.md,
+            "Memory"). Ignored for a static batch axis (its size is used).
+        memory_budget_gib: memory one model call may take beyond what is resident (UNet chunks, the twin's
+            backward); None: 80% of the memory available at the call.
+        vae_backward: how the twin keeps what its backward needs: "store" (all activations of the batch, fastest),
+            "checkpoint" (each image's forward is run again in the backward, one image's activations at a time:
+            ~1/B of the memory for one more forward), or "auto" (checkpoint when the stored activations of the
+            batch would not fit in the budget).
+        cpu_mem_arena: onnxruntime's CPU memory arena. On (its default) it keeps its largest allocation for
+            reuse; off, a call's activations go back to the allocator when it ends, which lowers the peak of a
+            run whose UNet, text encoder and VAE calls follow each other.
+        graph_optimization: onnxruntime's graph optimisation level ("all", "extended", "basic", "disabled").
     """
 
     path: str
@@ -87,8 +102,17 @@ class OnnxModelConfig:
     verify_twin: bool = True
     twin_rtol: float = 1e-4
     twin_rtol_fp16: float = 1e-2
+    unet_batch: int | None = None
+    memory_budget_gib: float | None = None
+    vae_backward: Literal["auto", "store", "checkpoint"] = "auto"
+    cpu_mem_arena: bool = True
+    graph_optimization: Literal["all", "extended", "basic", "disabled"] = "all"
 
     def __post_init__(self) -> None:
+        if self.unet_batch is not None and self.unet_batch < 1:
+            raise ConfigError(f"unet_batch is {self.unet_batch}; use a positive row count, or null for automatic")
+        if self.memory_budget_gib is not None and not self.memory_budget_gib > 0:
+            raise ConfigError(f"memory_budget_gib is {self.memory_budget_gib}; use a positive size in GiB, or null")
         if self.decoded_target_step <= 0:
             raise ConfigError(f"decoded_target_step is {self.decoded_target_step}; it must be positive")
         if self.resolution is not None and (len(self.resolution) != 2 or min(self.resolution) < 8):
@@ -115,26 +139,6 @@ class MVDreamOnnxConfig(OnnxModelConfig):
             raise ConfigError(f"frames is {self.frames}; it must be at least 1")
 
 
-# ---------------------------------------------------------------------------------------------- batching
-def run_in_batches(rows: int, size: int | None, run: Callable[[slice, int], Tensor]) -> Tensor:
-    """Concatenate ``run(rows_slice, pad)`` over chunks of at most ``size`` rows (all rows when None).
-
-    ``pad`` is how many rows the callee must append (repeating its last row) to fill a static batch; it returns
-    the chunk's output including them, and the padding is dropped here.
-    """
-    if size is None or size == rows:
-        return run(slice(0, rows), 0)
-    outs = []
-    for start in range(0, rows, size):
-        stop = min(start + size, rows)
-        outs.append(run(slice(start, stop), size - (stop - start))[: stop - start])
-    return torch.cat(outs)
-
-
-def _padded(x: Tensor, pad: int) -> Tensor:
-    return torch.cat([x, x[-1:].expand(pad, *x.shape[1:])]) if pad else x
-
-
 # ---------------------------------------------------------------------------------------------- components
 class OnnxTextEncoder:
     """Prompts -> (B, L, D) float32 conditioning with the export's tokenizer and text encoder."""
@@ -151,7 +155,7 @@ class OnnxTextEncoder:
         ids = self.tokenizer(list(texts))
 
         def run(rows: slice, pad: int) -> Tensor:
-            return self.session.run({"input_ids": _padded(ids[rows], pad)}, [self.output])[self.output]
+            return self.session.run({"input_ids": padded(ids[rows], pad)}, [self.output])[self.output]
 
         return run_in_batches(len(texts), self.batch, run)
 
@@ -178,8 +182,10 @@ class OnnxUNet:
         camera: bool = False,
         frames: int = 1,
         azimuth_offset_deg: float = 0.0,
+        budget: RowBudget | None = None,
     ) -> None:
         self.session = session
+        self.budget = budget or RowBudget(session.label)
         self.sample = session.require("sample", 4, "noisy latents (B, 4, h, w)", float_only=True)
         self.timestep = session.require("timestep", (0, 1), "timesteps (B,) or one scalar ()")
         self.hidden = session.require("encoder_hidden_states", 3, "text conditioning (B, L, D)", float_only=True)
@@ -216,14 +222,23 @@ class OnnxUNet:
         return feeds
 
     def _run(self, noisy: Tensor, timesteps: Tensor, conditioning: Tensor, camera: Tensor | None) -> Tensor:
-        def run(rows: slice, pad: int) -> Tensor:
-            cam = None if camera is None else _padded(camera[rows], pad)
+        def run(rows: slice, pad: int = 0) -> Tensor:
+            cam = None if camera is None else padded(camera[rows], pad)
             feeds = self._feeds(
-                _padded(noisy[rows], pad), _padded(timesteps[rows], pad), _padded(conditioning[rows], pad), cam
+                padded(noisy[rows], pad), padded(timesteps[rows], pad), padded(conditioning[rows], pad), cam
             )
             return self.session.run(feeds, [self.output])[self.output]
 
-        return run_in_batches(noisy.shape[0], self.batch, run)
+        if self.batch is not None:
+            return run_in_batches(noisy.shape[0], self.batch, run)
+        # A dynamic batch: as many rows per call as the budget allows (frames of one sample stay together).
+        groups = noisy.shape[0] // self.frames
+        if self.frames > 1 and groups * self.frames == noisy.shape[0]:
+            f = self.frames
+            return self.budget.run(
+                groups, (tuple(noisy.shape[1:]), f), lambda s: run(slice(s.start * f, s.stop * f))
+            )
+        return self.budget.run(noisy.shape[0], tuple(noisy.shape[1:]), run)
 
     def predict_noise(
         self,
@@ -263,23 +278,82 @@ class OnnxImageModel:
 
     def __call__(self, x: Tensor) -> Tensor:
         def run(rows: slice, pad: int) -> Tensor:
-            return self.session.run({self.input_name: _padded(x[rows].detach(), pad)}, [self.output])[self.output]
+            return self.session.run({self.input_name: padded(x[rows].detach(), pad)}, [self.output])[self.output]
 
         return run_in_batches(x.shape[0], self.spec.static_batch, run).to(x.device)
 
 
 class TwinEncoder(torch.nn.Module):
-    """The VAE encoder's torch twin as ``(B, 3, H, W) -> encoder output``, in chunks for a static batch."""
+    """The VAE encoder's torch twin as ``(B, 3, H, W) -> encoder output``, in chunks for a static batch.
 
-    def __init__(self, twin: torch.nn.Module, input_name: str, batch: int | None) -> None:
+    Args:
+        twin: the encoder graph's :class:`~gaussedit_onnx.twin.OnnxTwin`.
+        input_name: the graph's image input.
+        batch: the graph's static batch (None: dynamic).
+        backward: "store", "checkpoint" or "auto" (:class:`OnnxModelConfig`'s ``vae_backward``).
+        budget: the memory budget "auto" compares the stored activations with (its per-image cost is measured on
+            the first differentiable call of each image size).
+
+    The twin always runs one chunk (one image, or the static batch) at a time, so its values do not depend on
+    the batch size or on the backward route (torch's convolutions pick kernels by batch size: a batch of 4 and
+    4 batches of 1 differ in the last bits). With "checkpoint" each chunk runs under
+    :func:`torch.utils.checkpoint.checkpoint`: the forward keeps only the chunk's input, and the backward runs
+    the chunk's forward again and differentiates it, so one chunk's activations are alive at a time. Values and
+    gradients are bit-identical to the stored route's.
+    """
+
+    def __init__(
+        self,
+        twin: torch.nn.Module,
+        input_name: str,
+        batch: int | None,
+        *,
+        backward: str = "store",
+        budget: RowBudget | None = None,
+    ) -> None:
         super().__init__()
-        self.twin, self.input_name, self.batch = twin, input_name, batch
+        self.twin, self.input_name, self.batch, self.backward = twin, input_name, batch, backward
+        self.budget = budget or RowBudget("vae_encoder twin")
+
+    @property
+    def chunk(self) -> int:
+        """Images per twin call: the static batch, else 1."""
+        return self.batch or 1
+
+    def _chunk(self, x: Tensor) -> Tensor:
+        return self.twin(**{self.input_name: x})[0].to(x.dtype)
+
+    def _run(self, x: Tensor, checkpointed: bool) -> Tensor:
+        from torch.utils.checkpoint import checkpoint
+
+        def run(rows: slice, pad: int) -> Tensor:
+            part = padded(x[rows], pad)
+            return checkpoint(self._chunk, part, use_reentrant=False) if checkpointed else self._chunk(part)
+
+        return run_in_batches(x.shape[0], self.chunk, run, static=self.batch is not None)
 
     def forward(self, x: Tensor) -> Tensor:
-        def run(rows: slice, pad: int) -> Tensor:
-            return self.twin(**{self.input_name: _padded(x[rows], pad)})[0].to(x.dtype)
-
-        return run_in_batches(x.shape[0], self.batch, run)
+        differentiable = torch.is_grad_enabled() and x.requires_grad
+        if not differentiable or self.backward == "store" or x.shape[0] <= self.chunk:
+            return self._run(x, checkpointed=False)
+        if self.backward == "checkpoint":
+            return self._run(x, checkpointed=True)
+        key = tuple(x.shape[1:])
+        cost = self.budget.row_cost.get(key)
+        if cost is not None:
+            return self._run(x, checkpointed=cost * x.shape[0] > self.budget.budget())
+        # "auto", first call at this size: measure one chunk stored, then decide for the rest
+        with measure_peak() as window:
+            first = self._run(x[: self.chunk], checkpointed=False)
+        cost = max(window.growth // self.chunk, MIN_ROW_COST)
+        self.budget.row_cost[key] = cost
+        rest = x[self.chunk :]
+        checkpointed = cost * x.shape[0] > self.budget.budget()
+        logger.info(
+            "%s: %.2f GiB of stored activations per image at %s; %s", self.budget.label, cost / GIB, list(key[1:]),
+            "checkpointing (one image's activations at a time)" if checkpointed else "storing the batch's",
+        )  # fmt: skip
+        return torch.cat([first, self._run(rest, checkpointed)])
 
 
 # ---------------------------------------------------------------------------------------------- loading
@@ -321,6 +395,11 @@ def _encoder_output(session: OnnxSession) -> tuple[str, str]:
     )
 
 
+def budget_bytes(config: OnnxModelConfig) -> int | None:
+    """``memory_budget_gib`` in bytes (None: automatic)."""
+    return None if config.memory_budget_gib is None else int(config.memory_budget_gib * GIB)
+
+
 def build_codec(
     config: OnnxModelConfig, export: ExportFolder, sessions: dict[str, OnnxSession], device: torch.device
 ) -> ModuleCodec:
@@ -339,13 +418,7 @@ def build_codec(
         logger.info(
             "%s samples its latents in the graph: %d random op(s) set to zero (posterior mean)", label, replaced
         )
-        encoder_session = OnnxSession(
-            graph.SerializeToString(),
-            label=label,
-            providers=config.providers,
-            intra_op_threads=config.intra_op_threads,
-            inter_op_threads=config.inter_op_threads,
-        )
+        encoder_session = OnnxSession(graph.SerializeToString(), label=label, **session_options(config))
     batch = encoder_session.inputs["sample"].static_batch
     if config.vae_gradient == "decoded-target":
         ort_encoder = OnnxImageModel(encoder_session, "sample", "images (B, 3, H, W)", output_name)
@@ -365,7 +438,9 @@ def build_codec(
         rtol = config.twin_rtol_fp16 if half else config.twin_rtol
         difference = check_twin(twin, graph, {"sample": probe}, rtol=rtol)
         logger.info("%s: torch twin matches onnxruntime (max relative difference %.2e)", label, difference)
-    return ModuleCodec(TwinEncoder(twin, "sample", batch), decoder, scaling=scaling, encoder_output=holds)
+    budget = RowBudget(f"{label} twin", budget_bytes=budget_bytes(config))
+    encoder = TwinEncoder(twin, "sample", batch, backward=config.vae_backward, budget=budget)
+    return ModuleCodec(encoder, decoder, scaling=scaling, encoder_output=holds)
 
 
 def _probe_size(encoder: OnnxSession, sessions: dict[str, OnnxSession]) -> tuple[int, int]:
@@ -386,13 +461,7 @@ def load_onnx_model(
     device = torch.device(device)
     export = find_export(config.path, what=what)
     sessions = {
-        name: OnnxSession(
-            path,
-            label=export.label(name),
-            providers=config.providers,
-            intra_op_threads=config.intra_op_threads,
-            inter_op_threads=config.inter_op_threads,
-        )
+        name: OnnxSession(path, label=export.label(name), **session_options(config))
         for name, path in export.models.items()
     }
     schedule, prediction = _schedule(export)
@@ -405,6 +474,7 @@ def load_onnx_model(
         camera=multiview,
         frames=frames,
         azimuth_offset_deg=getattr(config, "azimuth_offset_deg", 0.0),
+        budget=RowBudget(export.label("unet"), fixed=config.unet_batch, budget_bytes=budget_bytes(config)),
     )
     text_encoder = OnnxTextEncoder(sessions["text_encoder"], load_clip_tokenizer(export.tokenizer))
     codec = build_codec(config, export, sessions, device)

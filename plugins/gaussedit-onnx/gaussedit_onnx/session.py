@@ -38,6 +38,14 @@ ORT_DTYPES: dict[str, Any] = {
 }
 """onnxruntime type strings -> numpy dtypes."""
 
+GRAPH_OPTIMIZATION_LEVELS = {
+    "all": "ORT_ENABLE_ALL",
+    "extended": "ORT_ENABLE_EXTENDED",
+    "basic": "ORT_ENABLE_BASIC",
+    "disabled": "ORT_DISABLE_ALL",
+}
+"""``graph_optimization`` values -> onnxruntime's ``GraphOptimizationLevel`` names."""
+
 PROVIDER_PACKAGES = {
     "CUDAExecutionProvider": "onnxruntime-gpu",
     "TensorrtExecutionProvider": "onnxruntime-gpu (with TensorRT)",
@@ -106,6 +114,8 @@ class OnnxSession:
         initializers: initializer name -> value to use instead of the graph's (in the graph's dtype; the shape
             may differ where the graph allows it, e.g. an embedding table with more rows). onnxruntime ignores
             names the graph lacks: callers pass names read from the graph.
+        cpu_mem_arena: onnxruntime's CPU memory arena (``SessionOptions.enable_cpu_mem_arena``).
+        graph_optimization: ``"all"`` (onnxruntime's default), ``"extended"``, ``"basic"`` or ``"disabled"``.
         disabled_optimizers: onnxruntime graph optimizers to turn off (e.g. ``("ConstantFolding",)`` when an
             overridden initializer feeds a foldable node: folding would bake the graph's own value in).
 
@@ -123,6 +133,8 @@ class OnnxSession:
         inter_op_threads: int = 0,
         initializers: Mapping[str, np.ndarray] | None = None,
         disabled_optimizers: Sequence[str] = (),
+        cpu_mem_arena: bool = True,
+        graph_optimization: str = "all",
     ) -> None:
         import onnxruntime as ort
 
@@ -131,6 +143,13 @@ class OnnxSession:
         options.intra_op_num_threads = int(intra_op_threads)
         options.inter_op_num_threads = int(inter_op_threads)
         options.log_severity_level = 3
+        options.enable_cpu_mem_arena = bool(cpu_mem_arena)
+        level = GRAPH_OPTIMIZATION_LEVELS.get(graph_optimization)
+        if level is None:
+            raise ConfigError(
+                f"graph_optimization is {graph_optimization!r}; use one of {', '.join(GRAPH_OPTIMIZATION_LEVELS)}"
+            )
+        options.graph_optimization_level = getattr(ort.GraphOptimizationLevel, level)
         # onnxruntime reads overridden initializers from these buffers for as long as the session lives: keep both.
         self._initializer_values: list[tuple[np.ndarray, Any]] = []
         for name, value in (initializers or {}).items():
@@ -191,3 +210,11 @@ class OnnxSession:
             tensor = torch.from_numpy(np.asarray(array))
             out[name] = tensor.to(torch.float32) if tensor.is_floating_point() else tensor
         return out
+
+
+def session_options(config: Any) -> dict[str, Any]:
+    """The :class:`OnnxSession` keyword arguments a model config sets: ``providers``, the thread pools,
+    ``cpu_mem_arena`` and ``graph_optimization`` (attributes the config lacks keep :class:`OnnxSession`'s
+    defaults)."""
+    keys = ("providers", "intra_op_threads", "inter_op_threads", "cpu_mem_arena", "graph_optimization")
+    return {k: getattr(config, k) for k in keys if hasattr(config, k)}

@@ -42,6 +42,8 @@ from onnx import numpy_helper
 from torch import Tensor, nn
 
 from gaussedit.errors import ConfigError
+from gaussedit_onnx.fusion import FUSED_OPS
+from gaussedit_onnx.fusion import fuse as fuse_patterns
 from gaussedit_onnx.ops import (
     ONNX_TO_TORCH,
     OPS,
@@ -129,6 +131,21 @@ def _node_record(index: int, node: onnx.NodeProto) -> OnnxNode:
     )
 
 
+def _constant_lookup(graph: onnx.GraphProto, nodes: list[OnnxNode]) -> Any:
+    """Name -> value of a Constant node output or a small initializer (at most 4096 elements), else None."""
+    constants = {n.outputs[0]: n.attr("value") for n in nodes if n.op_type == "Constant" and n.outputs}
+    small = {i.name: i for i in graph.initializer if int(np.prod(i.dims)) <= 4096}
+
+    def value_of(name: str) -> np.ndarray | None:
+        value = constants.get(name)
+        if isinstance(value, np.ndarray):
+            return value
+        init = small.get(name)
+        return numpy_helper.to_array(init) if init is not None and init.data_location != 1 else None
+
+    return value_of
+
+
 def _as_float64(value: Tensor | np.ndarray) -> np.ndarray:
     if isinstance(value, Tensor):
         return value.detach().cpu().to(torch.float64).numpy()
@@ -163,6 +180,8 @@ class OnnxTwin(nn.Module):
         trainable: ``requires_grad`` of the float initializers (``nn.Parameter`` s either way).
         ops: the op registry to use (default :data:`gaussedit_onnx.ops.OPS`); pass a modified copy to override
             converters, e.g. ``{**OPS, "Sigmoid": my_sigmoid}``.
+        fuse: evaluate the exporter's GroupNorm and SiLU decompositions as one torch op each
+            (:mod:`gaussedit_onnx.fusion`: same values to float rounding, a faster and leaner backward).
 
     Raises:
         TwinUnsupportedError: an op type of the graph has no converter (or a non-default domain, or an attribute
@@ -182,7 +201,7 @@ class OnnxTwin(nn.Module):
 
     def __init__(self, model: onnx.ModelProto, *, name: str = "graph",
                  compute_dtype: torch.dtype | None = torch.float32, trainable: bool = False,
-                 ops: Mapping[str, OpConverter] | None = None) -> None:
+                 ops: Mapping[str, OpConverter] | None = None, fuse: bool = True) -> None:
         super().__init__()
         if compute_dtype is not None and not compute_dtype.is_floating_point:
             raise ConfigError(f"{name}: compute_dtype is {compute_dtype}; use a float dtype (torch.float32) or None")
@@ -197,6 +216,12 @@ class OnnxTwin(nn.Module):
         self.opset = _default_opset(model)
         self.nodes: list[OnnxNode] = [_node_record(i, n) for i, n in enumerate(graph.node)]
         self._validate()
+        self.fused: dict[str, int] = {}
+        if fuse:
+            overridden = {k for k, fn in self._ops.items() if OPS.get(k) is not fn}
+            self._ops.update(FUSED_OPS)
+            self.nodes, self.fused = fuse_patterns(self.nodes, _constant_lookup(graph, self.nodes),
+                                                   {o.name for o in graph.output}, overridden)
 
         self.params = nn.ParameterDict()
         self.consts = nn.Module()
@@ -375,6 +400,8 @@ class OnnxTwin(nn.Module):
         except ConfigError:
             raise
         except Exception as exc:
+            if type(exc).__module__ == "torch.utils.checkpoint":  # its recomputation stops early by raising
+                raise
             shapes = ", ".join("None" if a is None else f"{tuple(a.shape)} {str(a.dtype).removeprefix('torch.')}"
                                for a in args)
             raise RuntimeError(f"{self.name}: node {node.name!r} ({node.op_type}) failed on inputs [{shapes}]: "
