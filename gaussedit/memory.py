@@ -27,9 +27,15 @@ _STATUS = Path("/proc/self/status")
 _CLEAR_REFS = Path("/proc/self/clear_refs")
 
 
+def _read_kernel_file(path: Path | str) -> str:
+    """A /proc or /sys file's text (kernel state, not user input: no decoding rules to apply)."""
+    with open(path, encoding="ascii", errors="replace") as f:
+        return f.read()
+
+
 def _status_bytes(key: str) -> int | None:
     try:
-        for line in _STATUS.read_text().splitlines():
+        for line in _read_kernel_file(_STATUS).splitlines():
             if line.startswith(key + ":"):
                 return int(line.split()[1]) * 1024
     except OSError:
@@ -89,15 +95,27 @@ class PeakWindow:
         return max(self.before, self.peak)
 
 
+_PEAK_BEFORE_RESETS = [0]
+"""The highest peak a reset cleared. The kernel's high-water mark is process-wide state, so its running maximum
+across resets is too: this one cell mirrors it (it only ever grows) so that :func:`process_peak_rss` stays the
+process's true peak however often a window is measured."""
+
+
 @contextmanager
 def measure_peak() -> Iterator[PeakWindow]:
     """Measure the peak resident set of a block (see :class:`PeakWindow`)."""
     window = PeakWindow(start=current_rss(), before=peak_rss())
+    _PEAK_BEFORE_RESETS[0] = max(_PEAK_BEFORE_RESETS[0], window.before)
     window.resettable = reset_peak_rss()
     try:
         yield window
     finally:
         window.peak = peak_rss()
+
+
+def process_peak_rss() -> int:
+    """The peak resident set of this process since it started, across the resets of :func:`measure_peak`."""
+    return max(peak_rss(), _PEAK_BEFORE_RESETS[0])
 
 
 def _cgroup_available() -> int | None:
@@ -106,8 +124,8 @@ def _cgroup_available() -> int | None:
         ("/sys/fs/cgroup/memory/memory.limit_in_bytes", "/sys/fs/cgroup/memory/memory.usage_in_bytes"),
     ):
         try:
-            limit = Path(limit_file).read_text().strip()
-            usage = int(Path(usage_file).read_text().strip())
+            limit = _read_kernel_file(limit_file).strip()
+            usage = int(_read_kernel_file(usage_file).strip())
         except (OSError, ValueError):
             continue
         if limit == "max" or not limit.isdigit() or int(limit) >= 2**60:
@@ -120,7 +138,7 @@ def available_memory() -> int:
     """Bytes this process can still allocate without swapping: ``MemAvailable`` and the cgroup limit's rest."""
     candidates: list[int] = []
     try:
-        for line in Path("/proc/meminfo").read_text().splitlines():
+        for line in _read_kernel_file("/proc/meminfo").splitlines():
             if line.startswith("MemAvailable:"):
                 candidates.append(int(line.split()[1]) * 1024)
     except OSError:

@@ -220,6 +220,21 @@ class ImageCodec(Protocol):
 
 
 @runtime_checkable
+class SceneAdaptiveCodec(Protocol):
+    """An optional codec capability: fit something to the scene before the loop (e.g. distil a tiny encoder).
+
+    The edit engine calls ``adapt_to_scene`` once at the start of every run and resume (after the components are
+    built, before the first step), with renders of the input scene from seeded views; a codec that caches what
+    it fitted by ``scene_key`` makes a resumed run read the same weights, so a resume stays byte-exact.
+    """
+
+    def adapt_to_scene(self, images: Tensor, scene_key: str) -> dict[str, Any]:
+        """(N, 3, H, W) renders in [-1, 1] at the model's resolution; ``scene_key``: a digest of those renders.
+        Returns JSON-able figures for ``report.json`` (under ``adaptation``)."""
+        ...
+
+
+@runtime_checkable
 class Denoiser(Protocol):
     """The noise-prediction network of a diffusion model."""
 

@@ -67,6 +67,11 @@ def _register_edit(sub: argparse._SubParsersAction) -> None:
         "with a warning), or from exactly the checkpoint FILE given",
     )  # fmt: skip
     p.add_argument("--force", action="store_true", help="write into a non-empty --out folder")
+    p.add_argument(
+        "--plan", action="store_true",
+        help="print the expected peak memory and time (per iteration and in all) from the models' shapes and a "
+        "one-second calibration, without loading any model or writing anything; exit 2 if it cannot fit",
+    )  # fmt: skip
     p.set_defaults(func=run_edit_command)
 
 
@@ -127,8 +132,8 @@ def run_edit_command(args: argparse.Namespace) -> int:
         except EditInterrupted as exc:
             return _interrupted("edit", exc)
     else:
-        missing = [flag for flag, value in (("SCENE", args.scene), ("--config", args.config), ("--out", args.out))
-                   if not value]  # fmt: skip
+        needed = (("SCENE", args.scene), ("--config", args.config)) + (() if args.plan else (("--out", args.out),))
+        missing = [flag for flag, value in needed if not value]
         if missing:
             raise GaussEditError(
                 f"missing {', '.join(missing)}: usage is gaussedit edit SCENE --config PIPELINE --roi SPEC "
@@ -142,6 +147,9 @@ def run_edit_command(args: argparse.Namespace) -> int:
             args.config, overrides + scene.overrides, roi=args.roi, prompt=args.prompt, seed=args.seed,
             iterations=args.iterations,
         )  # fmt: skip
+        if args.plan:
+            return _print_plan(config, scene.gaussians)
+        _check_plan(config, scene.gaussians)
         try:
             result = run_edit(
                 scene.gaussians, config, out_dir=args.out, progress=not quiet, force=args.force,
@@ -151,6 +159,36 @@ def run_edit_command(args: argparse.Namespace) -> int:
             return _interrupted("edit", exc)
     _log_done(result)
     return 0
+
+
+def _plan(config, gaussians, calibrate: bool):
+    from gaussedit.edit.plan import edit_plan
+    from gaussedit.registry import Registry
+
+    return edit_plan(config, Registry(), scene_count=len(gaussians), sh_degree=gaussians.sh_degree,
+                     calibrate=calibrate)  # fmt: skip
+
+
+def _print_plan(config, gaussians) -> int:
+    """``--plan``: the table on stdout; exit 0 when it fits, else one line on stderr and exit 2."""
+    plan = _plan(config, gaussians, calibrate=True)
+    print("\n".join(plan.lines()))
+    if plan.fits:
+        return 0
+    if plan.can_fit:
+        print("gaussedit edit: the expected peak is above the free memory; the run will lower its UNet chunks and "
+              "checkpoint the twin to fit, or set: " + "; ".join(plan.options()[:3]), file=sys.stderr)  # fmt: skip
+        return 0
+    print(f"gaussedit edit: this edit cannot fit in {plan.available_bytes / 2**30:.1f} GiB; set: "
+          + "; ".join(plan.options()[:3]), file=sys.stderr)  # fmt: skip
+    return 2
+
+
+def _check_plan(config, gaussians) -> None:
+    """Refuse, before any model is loaded, an edit that cannot fit in the memory this machine has free."""
+    from gaussedit.edit.plan import check_fits
+
+    check_fits(_plan(config, gaussians, calibrate=False))
 
 
 def _image_prompt(args: argparse.Namespace, quiet: bool) -> list[str]:

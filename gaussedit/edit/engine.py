@@ -43,6 +43,7 @@ from gaussedit.cameras.camera import Cameras
 from gaussedit.config import config_to_dict
 from gaussedit.devices import check_device
 from gaussedit.edit import checkpoint as ckpt
+from gaussedit.edit.adapt import adapt_codecs
 from gaussedit.edit.concepts import apply_concept, build_concept, check_resume_concept, concept_summary
 from gaussedit.edit.config import EditPipelineConfig, edit_config_from_dict, load_edit_config
 from gaussedit.edit.densify import DensifyStats, densify_and_prune, is_densify_step, remap_adam_state
@@ -54,12 +55,14 @@ from gaussedit.edit.preview import log_up_axis, output_names, preview_cameras, u
 from gaussedit.edit.progress import LoopProgress
 from gaussedit.edit.prompting import build_prompts
 from gaussedit.edit.rendering import StepRenderer, scene_context, wants_scene_renders
+from gaussedit.edit.resolution import mismatch_warning, resolution_from_pipeline, with_render_resolution
 from gaussedit.edit.report import REPORT_VERSION, software_versions, write_json
 from gaussedit.edit.roi import ROI, parse_roi, roi_from_mapping, split_scene
 from gaussedit.edit.run_folder import AFTER_FILE, BEFORE_FILE, REPORT_FILE, SCENE_FILE, check_out_dir, clean_out_dir
 from gaussedit.edit.schedule import STREAM_INIT, iteration_generator, make_generator, plan_step
 from gaussedit.edit.views import check_view_setup, sampler_up_axis, step_views
 from gaussedit.errors import ConfigError, GaussEditError, PluginError
+from gaussedit.memory import available_memory, gib, process_peak_rss
 from gaussedit.refine.stage import RefineStage
 from gaussedit.registry import BuildContext, Registry
 from gaussedit.registry.hooks_config import hook_settings, run_hook_manager
@@ -258,6 +261,7 @@ class EditEngine:
         self.pending_refine: ckpt.CheckpointData | None = None
         self.mesh_file: Path | None = None
         self.refine_stage: RefineStage | None = None
+        self.adaptation: dict[str, Any] = {}
         self.timer.seconds["setup"] += time.perf_counter() - t0
 
     # ------------------------------------------------------------------ set-up
@@ -266,18 +270,34 @@ class EditEngine:
         ctx = BuildContext(registry=reg, device=self.device, dtype=self.dtype)
         self.renderer = reg.create("renderer", cfg.renderer.name, cfg.renderer.params, ctx, where="renderer")
         self.renders = StepRenderer(self)  # .path = "separate": the pre-issue-14 path (gaussedit.edit.rendering)
-        self.guidance = reg.create("guidance", cfg.guidance.name, cfg.guidance.params, ctx, where="guidance")
+        # one resolution truth: a model "from the export" runs at its steps' render size (gaussedit.edit.resolution)
+        sizes = {"guidance": tuple(cfg.edit.resolution), "regularizer": tuple(cfg.edit.regularizer.resolution or
+                                                                             cfg.edit.resolution)}  # fmt: skip
+        self.setup_warnings: list[str] = []  # logged when the run starts, after every input check
+        params = with_render_resolution(reg, cfg.guidance.params, sizes["guidance"])
+        self.guidance = reg.create("guidance", cfg.guidance.name, params, ctx, where="guidance")
+        if resolution_from_pipeline(reg, cfg.guidance.params):
+            self.setup_warnings.append(
+                mismatch_warning("guidance", self.guidance, sizes["guidance"], "edit.resolution") or ""
+            )
         self.regularizer = None
         if cfg.regularizer is not None:
-            self.regularizer = reg.create(
-                "guidance", cfg.regularizer.name, cfg.regularizer.params, ctx, where="regularizer"
-            )
+            params = with_render_resolution(reg, cfg.regularizer.params, sizes["regularizer"])
+            self.regularizer = reg.create("guidance", cfg.regularizer.name, params, ctx, where="regularizer")
+            key = "edit.regularizer.resolution" if cfg.edit.regularizer.resolution else "edit.resolution"
+            if resolution_from_pipeline(reg, cfg.regularizer.params):
+                self.setup_warnings.append(
+                    mismatch_warning("regularizer", self.regularizer, sizes["regularizer"], key) or ""
+                )
+        self.setup_warnings = [w for w in self.setup_warnings if w]
         self.view_sampler = reg.create(
             "view_sampler", cfg.view_sampler.name, cfg.view_sampler.params, ctx, where="view_sampler"
         )
         self.refiner = None
         if cfg.refiner is not None:  # stage 3's target maker, sharing the loaded model through ctx's cache
-            self.refiner = reg.create("refiner", cfg.refiner.name, cfg.refiner.params, ctx, where="refiner")
+            size = tuple(cfg.refine.resolution or cfg.edit.resolution)
+            params = with_render_resolution(reg, cfg.refiner.params, size)  # the guidance's model, shared if equal
+            self.refiner = reg.create("refiner", cfg.refiner.name, params, ctx, where="refiner")
         self.concept = build_concept(cfg, reg, ctx)
         if self.concept is not None:
             self.guidance = apply_concept(self.guidance, self.concept)
@@ -599,6 +619,8 @@ class EditEngine:
     def _run(self) -> EditResult:
         cfg = self.config.edit
         hooks = self.hooks
+        for warning in self.setup_warnings:  # e.g. a model that runs at another resolution than its renders
+            logger.warning("%s", warning)
         log_up_axis(self)  # the up axis and where it came from (a warning when an estimate is unsure)
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
@@ -606,6 +628,8 @@ class EditEngine:
         hooks.gaussedit_edit_start(
             config=self.config, scene=self.scene(), edited_count=self.n_edit, out_dir=self.out_dir
         )
+        with self.timer("adaptation"):
+            self.adaptation = adapt_codecs(self)  # scene-adaptive codecs (a distilled tiny encoder), cached
         t_loop = time.perf_counter()
         bar = LoopProgress(cfg.iterations, start=self.step, enabled=self.show_progress, log_every=cfg.log_every)
         with bar, _SigintGuard(enabled=self.out_dir is not None) as guard:
@@ -692,6 +716,8 @@ class EditEngine:
             },
             "versions": software_versions(components),
             "threads": {"torch": torch.get_num_threads()},
+            "memory": {"peak_rss_gib": gib(process_peak_rss()), "available_gib_at_end": gib(available_memory())},
+            "adaptation": self.adaptation,
             "counts": {
                 "scene": len(self.input_scene),
                 "inside_roi": self.split.n_inside,

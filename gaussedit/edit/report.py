@@ -8,6 +8,8 @@ Report keys (all JSON):
 * ``scene``: input path, SHA-256 fingerprint of its tensors, count and SH degree;
 * ``versions``: python, gaussedit, torch, numpy, numba (when installed), and for every component the
   distribution and version that provided it;
+* ``memory``: ``peak_rss_gib`` (the process's peak resident set) and ``available_gib_at_end``; ``adaptation``:
+  role -> the figures of a scene-adaptive codec fitted before the loop (:mod:`gaussedit.edit.adapt`);
 * ``counts``: scene, inside and outside the ROI, edited Gaussians at the start and end, output rows;
 * ``iterations``: total, resumed_from, local/global/regularizer step counts;
 * ``timings_s``: seconds per phase (``setup``, ``loop`` and its split ``loop_views``, ``loop_context``,

@@ -23,6 +23,8 @@ STREAM_LOOP = 1
 """Stream id of the loop's per-iteration generators."""
 STREAM_EVAL = 2
 """Stream id of evaluation draws."""
+STREAM_ADAPT = 3
+"""Stream id of the views a scene-adaptive codec is fitted on (gaussedit.edit.adapt)."""
 
 
 def derive_seed(seed: int, *keys: int) -> int:

@@ -74,12 +74,15 @@ class ComponentSpec(Generic[C]):
         config: a dataclass type whose fields are the component's parameters (all with defaults unless the
             parameter is required); the pipeline file is validated against it.
         build: ``build(config, context) -> component``.
+        plan: optional ``plan(config, request) -> ResourcePlan``: the memory and time the component will need,
+            from its files' shapes, without loading it (:mod:`gaussedit.planning`; models only, today).
     """
 
     kind: str
     description: str
     config: type[C]
     build: Callable[[C, BuildContext], Any]
+    plan: Callable[[C, Any], Any] | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:

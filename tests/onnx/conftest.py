@@ -25,3 +25,15 @@ def tiny_export(tmp_path_factory: pytest.TempPathFactory):
         return made[key]
 
     return get
+
+
+@pytest.fixture(scope="module")
+def cube_scene_file(tmp_path_factory: pytest.TempPathFactory):
+    """The procedural cube on a ground plane (faces of 6 x 6, ground spacing 0.25) saved as a .ply: (scene, path)."""
+    from gaussedit.io import save_scene
+    from gaussedit.scene.procedural import cube_on_ground
+
+    scene = cube_on_ground(face_resolution=6, ground_spacing=0.25)
+    path = tmp_path_factory.mktemp("scene") / "scene.ply"
+    save_scene(scene.gaussians, path)
+    return scene, path

@@ -186,3 +186,48 @@ def test_clip_tokenizer_files_are_built_from_the_bpe_merges_as_clip_builds_them(
     tokenizer = load_clip_tokenizer(tmp_path / "tokenizer")
     ids = tokenizer(["photo"])[0].tolist()
     assert ids[:3] == [vocab["<|startoftext|>"], vocab["photo</w>"], vocab["<|endoftext|>"]]
+
+
+# ------------------------------------------------------------------------------------------ one resolution truth
+def test_the_render_size_sets_the_models_resolution_and_a_mismatch_warns(tiny_export, caplog) -> None:
+    import logging
+
+    from gaussedit.edit import EditEngine, load_edit_config
+    from gaussedit.scene.procedural import cube_on_ground
+
+    pipe = tiny_export()
+    scene = cube_on_ground(face_resolution=4, ground_spacing=0.5)
+    base = ["view_sampler.width=32", "view_sampler.height=32", "edit.resolution=[32, 32]", "init.num_points=50",
+            "guidance.model='sd-onnx'", f"guidance.model_params={{path={str(pipe.folder)!r}}}"]  # fmt: skip
+    config = load_edit_config("mock", base, roi=scene.roi_spec, prompt="a horse", iterations=1)
+    engine = EditEngine(scene.gaussians, config)
+    assert engine.guidance.model.resolution == (32, 32)  # the export says 64: the renders' size wins
+    assert engine.setup_warnings == []
+    explicit = load_edit_config(
+        "mock", base + ["guidance.model_params.resolution=[64, 64]"], roi=scene.roi_spec, prompt="a horse", iterations=1
+    )
+    engine = EditEngine(scene.gaussians, explicit)
+    assert engine.guidance.model.resolution == (64, 64)
+    assert len(engine.setup_warnings) == 1 and "4.0x the pixels" in engine.setup_warnings[0]
+    assert not [r for r in caplog.records if "are resized to" in r.getMessage()]  # not before the run starts
+    with caplog.at_level(logging.WARNING):
+        engine.config.edit.iterations = 0
+        engine.run()
+    assert [r.getMessage() for r in caplog.records if "are resized to" in r.getMessage()] == engine.setup_warnings
+
+
+def test_auto_stores_the_last_images_the_budget_holds_and_checkpoints_the_others(tiny_export, monkeypatch) -> None:
+    pipe = tiny_export()
+    model = load_onnx_model(OnnxModelConfig(path=str(pipe.folder), vae_backward="auto", memory_budget_gib=1.0))
+    encoder = model.codec.encoder
+    encoder.budget.budget_bytes = 150
+    encoder.budget.row_cost[(3, 32, 32)] = 100  # as if measured: the budget holds one image
+    calls = []
+    original = encoder._chunk
+    monkeypatch.setattr(encoder, "_chunk", lambda x: calls.append(float(x.detach().sum())) or original(x))
+    x = (torch.rand(3, 3, 32, 32, generator=torch.Generator().manual_seed(5)) * 2 - 1).requires_grad_(True)
+    latents = model.codec.encode(x)
+    assert len(calls) == 3
+    latents.sum().backward()
+    recomputed = calls[3:]
+    assert recomputed == [float(x[1].sum()), float(x[0].sum())]  # the first two again, the stored last one not

@@ -13,8 +13,7 @@ from gaussedit.cli.main import main
 from gaussedit.edit import load_edit_config, run_edit
 from gaussedit.edit.checkpoint import scene_fingerprint
 from gaussedit.edit.roi import parse_roi
-from gaussedit.io import load_scene, save_scene
-from gaussedit.scene.procedural import cube_on_ground
+from gaussedit.io import load_scene
 
 pytestmark = pytest.mark.slow
 
@@ -28,11 +27,8 @@ TINY = [
 
 
 @pytest.fixture(scope="module")
-def scene_file(tmp_path_factory: pytest.TempPathFactory):
-    scene = cube_on_ground(face_resolution=6, ground_spacing=0.25)
-    path = tmp_path_factory.mktemp("scene") / "scene.ply"
-    save_scene(scene.gaussians, path)
-    return scene, path
+def scene_file(cube_scene_file):
+    return cube_scene_file
 
 
 @pytest.fixture(scope="module")

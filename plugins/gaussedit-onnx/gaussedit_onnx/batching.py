@@ -6,8 +6,11 @@
   per 64² latent row in onnxruntime) may take: a fixed number when the user set one, else as many as fit in the
   memory budget, from the per-row cost **measured** on the first call of each input shape (that call runs one
   row alone; its resident-set growth is the cost). The budget is ``budget_bytes`` when given, else
-  ``fraction`` of the memory available at the call (:func:`gaussedit.memory.available_memory`), so a run adapts
-  to what else the machine holds.
+  ``fraction`` (a third) of the memory available at the call (:func:`gaussedit.memory.available_memory`), so a
+  run adapts to what else the machine holds and leaves room for the other model and the backward. On a CPU a
+  call is also capped at ``call_cap_bytes`` (2 GiB) of activations: rows beyond that buy no speed there (one
+  64² UNet row already keeps every core busy; measured: 2 rows in one call 38 s, in two calls 32 s), only
+  memory; a GPU provider lifts the cap.
 
 Chunking changes no values: each row's output depends on that row alone (diffusion UNets, VAEs and text
 encoders have no cross-row ops), so any chunk size gives the same bytes.
@@ -17,7 +20,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
-from typing import Callable, Hashable
+from typing import Callable, Hashable, Sequence
 
 import torch
 from torch import Tensor
@@ -26,8 +29,20 @@ from gaussedit.memory import GIB, available_memory, gib, measure_peak
 
 logger = logging.getLogger(__name__)
 
+DEFAULT_FRACTION = 1 / 3
+"""Share of the available memory one model call may use when no budget is given."""
+
+CPU_CALL_CAP = 2 * 2**30
+"""Activations per call on a CPU beyond which more rows per call buy no speed (see the module docstring)."""
+
 MIN_ROW_COST = 16 * 2**20
 """Floor of a measured per-row cost (a tiny graph's growth can read as 0: noise, page reuse)."""
+
+
+def call_cap(providers: Sequence[str]) -> int | None:
+    """The per-call activation cap for these onnxruntime providers: :data:`CPU_CALL_CAP` when the CPU runs the
+    graph, none when a GPU provider comes first."""
+    return None if providers and providers[0] != "CPUExecutionProvider" else CPU_CALL_CAP
 
 
 def padded(x: Tensor, pad: int) -> Tensor:
@@ -70,6 +85,7 @@ class RowBudget:
         fixed: rows per call set by the user (None: automatic).
         budget_bytes: memory the calls may use beyond what is resident (None: ``fraction`` of the available).
         fraction: share of the available memory used when ``budget_bytes`` is None.
+        call_cap_bytes: most activations per call (None: no cap; GPU providers).
 
     Attributes:
         row_cost: input-shape key -> measured bytes per row.
@@ -78,14 +94,14 @@ class RowBudget:
     label: str
     fixed: int | None = None
     budget_bytes: int | None = None
-    fraction: float = 0.8
+    fraction: float = DEFAULT_FRACTION
+    call_cap_bytes: int | None = CPU_CALL_CAP
     row_cost: dict[Hashable, int] = field(default_factory=dict)
 
     def budget(self) -> int:
-        """The bytes one call may use now."""
-        if self.budget_bytes is not None:
-            return int(self.budget_bytes)
-        return int(available_memory() * self.fraction)
+        """The bytes one call may use now (the budget, within the per-call cap)."""
+        budget = int(self.budget_bytes) if self.budget_bytes is not None else int(available_memory() * self.fraction)
+        return min(budget, self.call_cap_bytes) if self.call_cap_bytes is not None else budget
 
     def rows_for(self, key: Hashable) -> int | None:
         """Rows per call for inputs of shape ``key`` (None: not measured yet, or the whole batch when fixed)."""

@@ -128,19 +128,9 @@ def export_module(
 
 def referenced_files(model_path: str | Path) -> set[Path]:
     """``model_path`` and the external-data files its initializers name (read from the graph, not the data)."""
-    import onnx
+    from gaussedit_onnx.fingerprint import external_files
 
-    model_path = Path(model_path)
-    model = onnx.load(str(model_path), load_external_data=False)
-    files = {model_path}
-    tensors = list(model.graph.initializer)
-    tensors += [a.t for n in model.graph.node for a in n.attribute if a.type == onnx.AttributeProto.TENSOR]
-    for tensor in tensors:
-        if tensor.data_location == onnx.TensorProto.EXTERNAL:
-            location = next((e.value for e in tensor.external_data if e.key == "location"), None)
-            if location:
-                files.add(model_path.parent / location)
-    return files
+    return {Path(model_path), *external_files(Path(model_path))}
 
 
 class SampledEncoder(nn.Module):

@@ -29,6 +29,7 @@ overrides, and ``model.fingerprint`` (:func:`~gaussedit_onnx.concepts.export_fin
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from dataclasses import dataclass, field
 from typing import Any, Callable, Literal
@@ -47,16 +48,18 @@ from gaussedit.models.torch_modules import SD15_SCALING_FACTOR, LatentScaling, M
 from gaussedit.protocols import DiffusionModel
 from gaussedit.registry.spec import BuildContext, ComponentSpec
 from gaussedit.samplers.schedule import SCHEDULE_KEYS, STABLE_DIFFUSION_SCHEDULE, NoiseSchedule
-from gaussedit_onnx.batching import MIN_ROW_COST, RowBudget, padded, run_in_batches
+from gaussedit_onnx.batching import MIN_ROW_COST, RowBudget, call_cap, padded, run_in_batches
 from gaussedit_onnx.concepts import OnnxConceptSupport, export_fingerprint
 from gaussedit_onnx.decoded_target import DecodedTargetEncoder
 from gaussedit_onnx.graph import load_model, without_random_ops
 from gaussedit_onnx.layout import ACCEPTED_LAYOUTS, ExportFolder, find_export
+from gaussedit_onnx.plan import plan_model
 from gaussedit_onnx.session import OnnxSession, TensorSpec, session_options
+from gaussedit_onnx.tiny_vae import DistillOptions
 
 logger = logging.getLogger(__name__)
 
-VAE_GRADIENTS = ("twin", "decoded-target")
+VAE_GRADIENTS = ("twin", "decoded-target", "tiny")
 
 
 @dataclass
@@ -67,8 +70,14 @@ class OnnxModelConfig:
         path: the export folder (diffusers or optimum layout, ``docs/models.md``).
         providers: onnxruntime execution providers, in priority order (CUDA needs ``onnxruntime-gpu``).
         intra_op_threads, inter_op_threads: onnxruntime thread pools (0: onnxruntime's default, all cores).
-        vae_gradient: "twin" (exact, a torch twin of the VAE encoder) or "decoded-target" (approximate, through
-            the decoder; for graphs the twin cannot run).
+        vae_gradient: "twin" (exact, a torch twin of the VAE encoder), "decoded-target" (approximate, through
+            the decoder; for graphs the twin cannot run) or "tiny" (a TAESD-style tiny encoder: ~1/100 of the
+            cost, approximate; :mod:`gaussedit_onnx.tiny_vae`).
+        tiny_encoder: with "tiny": a TAESD/AutoencoderTiny ``.safetensors`` or an ONNX tiny encoder (file or
+            folder); "" = distil one from this export's VAE on renders of the scene (cached).
+        tiny_values: with "tiny": "tiny" (the UNet sees the tiny encoder's latents) or "exact" (the real
+            encoder's latents, one onnxruntime forward more; the gradient still from the tiny one).
+        tiny_distill: the distillation's options (:class:`~gaussedit_onnx.tiny_vae.DistillOptions`).
         decoded_target_step: h of the decoded-target finite difference (1 = the decoded target itself).
         resolution: (H, W) of the model's images; default: read from the export (static input shape, VAE or
             UNet config), else 512 (SD) / 256 (MVDream).
@@ -80,22 +89,28 @@ class OnnxModelConfig:
             budget, from the per-row cost measured on the first call of each latent size (docs/models.md,
             "Memory"). Ignored for a static batch axis (its size is used).
         memory_budget_gib: memory one model call may take beyond what is resident (UNet chunks, the twin's
-            backward); None: 80% of the memory available at the call.
+            stored activations); None: a third of the memory available at the call. On a CPU a UNet call also
+            stays within 2 GiB of activations (more rows per call buy no speed there).
         vae_backward: how the twin keeps what its backward needs: "store" (all activations of the batch, fastest),
             "checkpoint" (each image's forward is run again in the backward, one image's activations at a time:
-            ~1/B of the memory for one more forward), or "auto" (checkpoint when the stored activations of the
-            batch would not fit in the budget).
+            ~1/B of the memory for one more forward), or "auto" (the last images of the batch stored, as many as
+            the budget holds, the others checkpointed).
         cpu_mem_arena: onnxruntime's CPU memory arena. On (its default) it keeps its largest allocation for
             reuse; off, a call's activations go back to the allocator when it ends, which lowers the peak of a
             run whose UNet, text encoder and VAE calls follow each other.
         graph_optimization: onnxruntime's graph optimisation level ("all", "extended", "basic", "disabled").
+        unet_quantization: "int8": run an int8 dynamic quantization of the UNet (its MatMul weights; made once
+            into the cache, :mod:`gaussedit_onnx.quantize`), "none": the export's UNet as it is.
     """
 
     path: str
     providers: list[str] = field(default_factory=lambda: ["CPUExecutionProvider"])
     intra_op_threads: int = 0
     inter_op_threads: int = 0
-    vae_gradient: Literal["twin", "decoded-target"] = "twin"
+    vae_gradient: Literal["twin", "decoded-target", "tiny"] = "twin"
+    tiny_encoder: str = ""
+    tiny_values: Literal["tiny", "exact"] = "tiny"
+    tiny_distill: DistillOptions = field(default_factory=DistillOptions)
     decoded_target_step: float = 1.0
     resolution: tuple[int, int] | None = None
     scaling_factor: float | None = None
@@ -107,8 +122,11 @@ class OnnxModelConfig:
     vae_backward: Literal["auto", "store", "checkpoint"] = "auto"
     cpu_mem_arena: bool = True
     graph_optimization: Literal["all", "extended", "basic", "disabled"] = "all"
+    unet_quantization: Literal["none", "int8"] = "none"
 
     def __post_init__(self) -> None:
+        if isinstance(self.tiny_distill, dict):
+            self.tiny_distill = DistillOptions(**self.tiny_distill)
         if self.unet_batch is not None and self.unet_batch < 1:
             raise ConfigError(f"unet_batch is {self.unet_batch}; use a positive row count, or null for automatic")
         if self.memory_budget_gib is not None and not self.memory_budget_gib > 0:
@@ -323,14 +341,24 @@ class TwinEncoder(torch.nn.Module):
     def _chunk(self, x: Tensor) -> Tensor:
         return self.twin(**{self.input_name: x})[0].to(x.dtype)
 
-    def _run(self, x: Tensor, checkpointed: bool) -> Tensor:
+    def _run(self, x: Tensor, checkpointed: bool | int) -> Tensor:
+        """All chunks, the first ``checkpointed`` of them (all when True, none when False) checkpointed."""
         from torch.utils.checkpoint import checkpoint
+
+        first_stored = x.shape[0] if checkpointed is True else int(checkpointed)
 
         def run(rows: slice, pad: int) -> Tensor:
             part = padded(x[rows], pad)
-            return checkpoint(self._chunk, part, use_reentrant=False) if checkpointed else self._chunk(part)
+            if rows.start < first_stored:
+                return checkpoint(self._chunk, part, use_reentrant=False)
+            return self._chunk(part)
 
         return run_in_batches(x.shape[0], self.chunk, run, static=self.batch is not None)
+
+    def stored_images(self, images: int, cost: int) -> int:
+        """How many images "auto" stores: the batch's last ones, whose backward autograd runs first (freeing them
+        before the checkpointed ones are recomputed one at a time)."""
+        return min(images, self.budget.budget() // max(cost, 1))
 
     def forward(self, x: Tensor) -> Tensor:
         differentiable = torch.is_grad_enabled() and x.requires_grad
@@ -340,20 +368,20 @@ class TwinEncoder(torch.nn.Module):
             return self._run(x, checkpointed=True)
         key = tuple(x.shape[1:])
         cost = self.budget.row_cost.get(key)
-        if cost is not None:
-            return self._run(x, checkpointed=cost * x.shape[0] > self.budget.budget())
-        # "auto", first call at this size: measure one chunk stored, then decide for the rest
-        with measure_peak() as window:
-            first = self._run(x[: self.chunk], checkpointed=False)
-        cost = max(window.growth // self.chunk, MIN_ROW_COST)
-        self.budget.row_cost[key] = cost
-        rest = x[self.chunk :]
-        checkpointed = cost * x.shape[0] > self.budget.budget()
-        logger.info(
-            "%s: %.2f GiB of stored activations per image at %s; %s", self.budget.label, cost / GIB, list(key[1:]),
-            "checkpointing (one image's activations at a time)" if checkpointed else "storing the batch's",
-        )  # fmt: skip
-        return torch.cat([first, self._run(rest, checkpointed)])
+        if cost is None:  # "auto", first call at this size: measure the first chunk stored, then decide the rest
+            with measure_peak() as window:
+                first = self._run(x[: self.chunk], checkpointed=False)
+            cost = max(window.growth // self.chunk, MIN_ROW_COST)
+            self.budget.row_cost[key] = cost
+            stored = self.stored_images(x.shape[0], cost)
+            logger.info(
+                "%s: %.2f GiB of stored activations per image at %s; %d of %d images stored, the others "
+                "checkpointed", self.budget.label, cost / GIB, list(key[1:]), max(stored, 1), x.shape[0],
+            )  # fmt: skip
+            rest = x[self.chunk :]
+            return torch.cat([first, self._run(rest, checkpointed=rest.shape[0] - max(0, stored - self.chunk))])
+        stored = self.stored_images(x.shape[0], cost)
+        return self._run(x, checkpointed=x.shape[0] - stored)
 
 
 # ---------------------------------------------------------------------------------------------- loading
@@ -401,9 +429,14 @@ def budget_bytes(config: OnnxModelConfig) -> int | None:
 
 
 def build_codec(
-    config: OnnxModelConfig, export: ExportFolder, sessions: dict[str, OnnxSession], device: torch.device
+    config: OnnxModelConfig,
+    export: ExportFolder,
+    sessions: dict[str, OnnxSession],
+    device: torch.device,
+    fingerprint: str | None = None,
 ) -> ModuleCodec:
-    """The VAE: onnxruntime decoder, and an encoder with gradient by ``config.vae_gradient``."""
+    """The VAE: onnxruntime decoder, and an encoder with gradient by ``config.vae_gradient``. ``fingerprint``:
+    the export's (before an int8 UNet replaced its graph), which a distilled tiny encoder is cached by."""
     encoder_session = sessions["vae_encoder"]
     output_name, holds = _encoder_output(encoder_session)
     scaling = LatentScaling(
@@ -420,6 +453,9 @@ def build_codec(
         )
         encoder_session = OnnxSession(graph.SerializeToString(), label=label, **session_options(config))
     batch = encoder_session.inputs["sample"].static_batch
+    if config.vae_gradient == "tiny":
+        return _tiny_codec(config, export, graph, encoder_session, decoder, scaling, output_name, holds, device,
+                           fingerprint or export_fingerprint(export))  # fmt: skip
     if config.vae_gradient == "decoded-target":
         ort_encoder = OnnxImageModel(encoder_session, "sample", "images (B, 3, H, W)", output_name)
         mean = DecodedTargetEncoder(
@@ -438,9 +474,50 @@ def build_codec(
         rtol = config.twin_rtol_fp16 if half else config.twin_rtol
         difference = check_twin(twin, graph, {"sample": probe}, rtol=rtol)
         logger.info("%s: torch twin matches onnxruntime (max relative difference %.2e)", label, difference)
-    budget = RowBudget(f"{label} twin", budget_bytes=budget_bytes(config))
+    budget = RowBudget(f"{label} twin", budget_bytes=budget_bytes(config), call_cap_bytes=None)
     encoder = TwinEncoder(twin, "sample", batch, backward=config.vae_backward, budget=budget)
     return ModuleCodec(encoder, decoder, scaling=scaling, encoder_output=holds)
+
+
+def _tiny_codec(
+    config: OnnxModelConfig,
+    export: ExportFolder,
+    graph: Any,
+    encoder_session: OnnxSession,
+    decoder: OnnxImageModel,
+    scaling: LatentScaling,
+    output_name: str,
+    holds: str,
+    device: torch.device,
+    fingerprint: str,
+) -> Any:
+    """``vae_gradient = "tiny"``: a tiny encoder (loaded, or distilled by the run) with the real encoder as its
+    teacher and the twin, built on first use, for the agreement figure."""
+    from gaussedit_onnx.tiny_vae import TinyCodec, load_tiny_encoder
+
+    ort_encoder = OnnxImageModel(encoder_session, "sample", "images (B, 3, H, W)", output_name)
+    twin_holder: list[Any] = []
+
+    def exact() -> Any:
+        if not twin_holder:
+            from gaussedit_onnx.twin import OnnxTwin
+
+            twin = TwinEncoder(OnnxTwin(graph, name=export.label("vae_encoder")), "sample", None)
+            twin_holder.append(lambda x: scaling.scale(posterior_mean(twin(x), holds)))
+        return twin_holder[0]
+
+    tiny = load_tiny_encoder(config.tiny_encoder).to(device) if config.tiny_encoder else None
+    channels = int(export.unet_config.get("in_channels", 4))
+    return TinyCodec(
+        tiny,
+        teacher=lambda x: scaling.scale(posterior_mean(ort_encoder(x), holds)),
+        exact=exact,
+        decoder=lambda z: decoder(scaling.unscale(z)),
+        latent_channels=channels,
+        fingerprint=fingerprint,
+        options=config.tiny_distill,
+        values=config.tiny_values,
+    )
 
 
 def _probe_size(encoder: OnnxSession, sessions: dict[str, OnnxSession]) -> tuple[int, int]:
@@ -460,6 +537,13 @@ def load_onnx_model(
     """
     device = torch.device(device)
     export = find_export(config.path, what=what)
+    fingerprint = export_fingerprint(export)
+    if config.unet_quantization == "int8":
+        from gaussedit_onnx.quantize import cached_quantized_unet
+
+        export = dataclasses.replace(
+            export, models={**export.models, "unet": cached_quantized_unet(export.models["unet"], fingerprint)}
+        )
     sessions = {
         name: OnnxSession(path, label=export.label(name), **session_options(config))
         for name, path in export.models.items()
@@ -474,10 +558,11 @@ def load_onnx_model(
         camera=multiview,
         frames=frames,
         azimuth_offset_deg=getattr(config, "azimuth_offset_deg", 0.0),
-        budget=RowBudget(export.label("unet"), fixed=config.unet_batch, budget_bytes=budget_bytes(config)),
+        budget=RowBudget(export.label("unet"), fixed=config.unet_batch, budget_bytes=budget_bytes(config),
+                         call_cap_bytes=call_cap(config.providers)),
     )
     text_encoder = OnnxTextEncoder(sessions["text_encoder"], load_clip_tokenizer(export.tokenizer))
-    codec = build_codec(config, export, sessions, device)
+    codec = build_codec(config, export, sessions, device, fingerprint=fingerprint)
     return DiffusionModel(
         denoiser=unet,
         text_encoder=text_encoder,
@@ -488,7 +573,7 @@ def load_onnx_model(
         multiview=multiview,
         name=f"{what}:{export.root.name}",
         frames=frames,
-        fingerprint=export_fingerprint(export),
+        fingerprint=fingerprint,
         concepts=OnnxConceptSupport(export, config, device),
     )
 
@@ -506,6 +591,7 @@ SD_SPEC = ComponentSpec(
     description="Stable Diffusion from an ONNX export folder (diffusers or optimum layout), gradients via a torch twin",
     config=OnnxModelConfig,
     build=_build_sd,
+    plan=plan_model,
 )
 
 MVDREAM_SPEC = ComponentSpec(
@@ -513,4 +599,5 @@ MVDREAM_SPEC = ComponentSpec(
     description="MVDream (4-view, camera-conditioned) from an ONNX export folder, gradients via a torch twin",
     config=MVDreamOnnxConfig,
     build=_build_mvdream,
+    plan=plan_model,
 )
