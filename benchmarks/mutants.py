@@ -48,6 +48,8 @@ class Mutant:
 BACKWARD = "plugins/gaussedit-cpu/gaussedit_cpu/backward.py"
 TILE_MATH = "plugins/gaussedit-cpu/gaussedit_cpu/tile_math.py"
 SIMD = "plugins/gaussedit-cpu/gaussedit_cpu/simd.py"
+ELEMENTWISE = "plugins/gaussedit-onnx/gaussedit_onnx/ops/elementwise.py"
+NODE_TESTS = "tests/onnx/test_node_conformance.py"
 BWD_TERMS = "        v_s, v_al = _grad_terms(st, q, vis, m, ok, ra, t_now, fac, simd.fma(c2, g2, simd.fma(c1, g1, c0 * g0)))\n"
 CPU_VS_TORCH = "tests/render/test_render_cpu_vs_torch.py"
 
@@ -117,6 +119,40 @@ MUTANTS = (
     Mutant("blend-no-alpha-gradient", "backgrounds blended in the kernels without their part of the alpha gradient",
            BACKWARD, (("                v_al = v_al - dot\n", "                v_al = v_al\n"),),
            ("tests/render/test_blended_backgrounds.py", "tests/render/test_render_exact.py")),
+    # ---- issue 28: the survivors of round 2, and new code of issue 20
+    Mutant("lrec-lambda-swapped", "stage 3's L_rec weights L1 by λ and D-SSIM by 1 − λ", "gaussedit/refine/losses.py",
+           (("    return (1.0 - ssim_weight) * l1 + ssim_weight * d_ssim(images, targets)\n",
+             "    return ssim_weight * l1 + (1.0 - ssim_weight) * d_ssim(images, targets)\n"),),
+           ("tests/refine/test_loss_closed_form.py",)),
+    Mutant("softmax-default-axis", "the twin's Softmax (opset >= 13) defaults to axis 1 instead of -1", ELEMENTWISE,
+           (('        return [fn(x, norm_axis(node.attr("axis", -1), x.dim()))]\n',
+             '        return [fn(x, norm_axis(node.attr("axis", 1), x.dim()))]\n'),),
+           (NODE_TESTS,)),
+    Mutant("resize-align-corners-rounded", "Resize align_corners uses the rounded output size when downsampling",
+           "plugins/gaussedit-onnx/gaussedit_onnx/ops/resize.py",
+           (("        length = in_size * float(scale)\n", "        length = float(out_size)\n"),), (NODE_TESTS,)),
+    Mutant("reduce-max-empty", "ReduceMax over an empty axis raises instead of giving -inf",
+           "plugins/gaussedit-onnx/gaussedit_onnx/ops/reduce.py",
+           (("def _amax(x: Tensor, dims: list[int], keep: bool) -> Tensor:\n    if dims and any(",
+             "def _amax(x: Tensor, dims: list[int], keep: bool) -> Tensor:\n    if False and any("),),
+           (NODE_TESTS,)),
+    Mutant("unet-chunk-rows-shifted", "UNet chunks after the measured row start at row 0 again",
+           "plugins/gaussedit-onnx/gaussedit_onnx/batching.py",
+           (("lambda s: run(slice(s.start + 1, s.stop + 1))", "lambda s: run(slice(s.start, s.stop))"),),
+           ("tests/onnx/test_memory_routes.py",)),
+    Mutant("twin-checkpoints-a-stored-image", "the twin's auto route checkpoints one image more than it should",
+           "plugins/gaussedit-onnx/gaussedit_onnx/models.py",
+           (("            if rows.start < first_stored:\n", "            if rows.start <= first_stored:\n"),),
+           ("tests/onnx/test_memory_routes.py",)),
+    Mutant("fused-silu-is-sigmoid", "the twin's fused SiLU returns sigmoid(x) instead of x * sigmoid(x)",
+           "plugins/gaussedit-onnx/gaussedit_onnx/fusion.py",
+           (("    return [F.silu(inputs[0])]\n", "    return [torch.sigmoid(inputs[0])]\n"),),
+           ("tests/onnx/test_twin_fusion.py",)),
+    Mutant("tiny-cache-ignores-scene", "a distilled tiny encoder is cached without the scene in its key",
+           "plugins/gaussedit-onnx/gaussedit_onnx/tiny_vae.py",
+           (('{"export": self.fingerprint, "scene": scene_key, "options"', '{"export": self.fingerprint, "options"'),),
+           ("tests/onnx/test_tiny_vae.py",)),
+
 )
 
 

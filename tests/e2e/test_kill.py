@@ -168,7 +168,7 @@ def _steps(run: Path) -> list[int]:
 
 def _report(run: Path) -> dict:
     report = json.loads((run / "report.json").read_text())
-    for key in ("timings_s", "iterations_per_second"):
+    for key in ("timings_s", "iterations_per_second", "memory"):  # the machine's, not the run's
         report.pop(key)
     report["iterations"].pop("resumed_from")
     report["config"].pop("hooks")  # the kill switch's settings: hooks observe a run, they do not change it

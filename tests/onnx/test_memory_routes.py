@@ -57,7 +57,8 @@ def test_row_budget_measures_one_row_then_fills_the_budget() -> None:
 
     def run(rows: slice) -> torch.Tensor:
         calls.append(rows.stop - rows.start)
-        scratch = np.ones((rows.stop - rows.start) * 32 * 2**20 // 8)  # 32 MiB per row, touched
+        # 40 MiB per row, touched: above glibc's largest mmap threshold, so always fresh pages (never reused ones)
+        scratch = np.ones((rows.stop - rows.start) * 40 * 2**20 // 8)
         return torch.full((rows.stop - rows.start,), float(scratch.sum() > 0)) + torch.arange(rows.start, rows.stop)
 
     budget = RowBudget("test", budget_bytes=100 * 2**20)
@@ -65,11 +66,11 @@ def test_row_budget_measures_one_row_then_fills_the_budget() -> None:
     assert out.tolist() == [float(i + 1) for i in range(7)]
     assert calls[0] == 1 and sum(calls) == 7
     cost = budget.row_cost["key"]
-    assert 24 * 2**20 <= cost <= 96 * 2**20  # ~32 MiB measured (allocator noise allowed)
-    assert max(calls[1:]) == max(1, 100 * 2**20 // cost)
+    assert 36 * 2**20 <= cost <= 60 * 2**20  # ~40 MiB measured (allocator noise allowed)
+    assert max(calls[1:]) == max(1, 100 * 2**20 // cost) == 2
     calls.clear()
     budget.run(7, "key", run)  # measured: no single-row call any more
-    assert calls[0] == max(1, 100 * 2**20 // cost)
+    assert calls[0] == 2
     fixed = RowBudget("test", fixed=3)
     calls.clear()
     fixed.run(7, "other", run)
@@ -230,4 +231,4 @@ def test_auto_stores_the_last_images_the_budget_holds_and_checkpoints_the_others
     assert len(calls) == 3
     latents.sum().backward()
     recomputed = calls[3:]
-    assert recomputed == [float(x[1].sum()), float(x[0].sum())]  # the first two again, the stored last one not
+    assert recomputed == [float(x[1].detach().sum()), float(x[0].detach().sum())]  # the first two again, the stored last one not

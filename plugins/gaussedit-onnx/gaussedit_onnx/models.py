@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Literal
 
@@ -53,7 +54,7 @@ from gaussedit_onnx.concepts import OnnxConceptSupport, export_fingerprint
 from gaussedit_onnx.decoded_target import DecodedTargetEncoder
 from gaussedit_onnx.graph import load_model, without_random_ops
 from gaussedit_onnx.layout import ACCEPTED_LAYOUTS, ExportFolder, find_export
-from gaussedit_onnx.plan import plan_model
+from gaussedit_onnx.plan import graph_profile, plan_model
 from gaussedit_onnx.session import OnnxSession, TensorSpec, session_options
 from gaussedit_onnx.tiny_vae import DistillOptions
 
@@ -85,6 +86,8 @@ class OnnxModelConfig:
         verify_twin: check the twin against onnxruntime on a probe image at load (refused beyond the tolerance).
         twin_rtol: the relative difference the check allows for an fp32 graph.
         twin_rtol_fp16: the same for an fp16 graph (the twin computes in float32, onnxruntime in half precision).
+        twin_probe_size: side of the square probe image of the twin check (None: the model's resolution, capped
+            at 256: large enough for a full-size VAE's attention to see real-size token counts).
         unet_batch: rows per UNet call (a CFG step of B images is 2B rows); None: as many as fit in the memory
             budget, from the per-row cost measured on the first call of each latent size (docs/models.md,
             "Memory"). Ignored for a static batch axis (its size is used).
@@ -99,6 +102,9 @@ class OnnxModelConfig:
             reuse; off, a call's activations go back to the allocator when it ends, which lowers the peak of a
             run whose UNet, text encoder and VAE calls follow each other.
         graph_optimization: onnxruntime's graph optimisation level ("all", "extended", "basic", "disabled").
+        shrink_arena: after every call, give the arena's free memory back to the system (onnxruntime's
+            ``memory.enable_memory_arena_shrinkage``), so a UNet call's activations are not held through the
+            VAE's backward that follows; costs a re-allocation per call (~1% at full size).
         unet_quantization: "int8": run an int8 dynamic quantization of the UNet (its MatMul weights; made once
             into the cache, :mod:`gaussedit_onnx.quantize`), "none": the export's UNet as it is.
     """
@@ -117,16 +123,20 @@ class OnnxModelConfig:
     verify_twin: bool = True
     twin_rtol: float = 1e-4
     twin_rtol_fp16: float = 1e-2
+    twin_probe_size: int | None = None
     unet_batch: int | None = None
     memory_budget_gib: float | None = None
     vae_backward: Literal["auto", "store", "checkpoint"] = "auto"
     cpu_mem_arena: bool = True
     graph_optimization: Literal["all", "extended", "basic", "disabled"] = "all"
+    shrink_arena: bool = True
     unet_quantization: Literal["none", "int8"] = "none"
 
     def __post_init__(self) -> None:
         if isinstance(self.tiny_distill, dict):
             self.tiny_distill = DistillOptions(**self.tiny_distill)
+        if self.twin_probe_size is not None and (self.twin_probe_size < 8 or self.twin_probe_size % 8):
+            raise ConfigError(f"twin_probe_size is {self.twin_probe_size}; use a multiple of 8, at least 8, or null")
         if self.unet_batch is not None and self.unet_batch < 1:
             raise ConfigError(f"unet_batch is {self.unet_batch}; use a positive row count, or null for automatic")
         if self.memory_budget_gib is not None and not self.memory_budget_gib > 0:
@@ -309,8 +319,10 @@ class TwinEncoder(torch.nn.Module):
         input_name: the graph's image input.
         batch: the graph's static batch (None: dynamic).
         backward: "store", "checkpoint" or "auto" (:class:`OnnxModelConfig`'s ``vae_backward``).
-        budget: the memory budget "auto" compares the stored activations with (its per-image cost is measured on
-            the first differentiable call of each image size).
+        budget: the memory budget "auto" compares the stored activations with.
+        estimate: input shape (C, H, W) -> bytes autograd keeps per image (from the graph's shapes,
+            :func:`gaussedit_onnx.plan.graph_profile`); without one (or when it fails) the first differentiable
+            call of each size measures its first chunk (which then stays stored through that backward).
 
     The twin always runs one chunk (one image, or the static batch) at a time, so its values do not depend on
     the batch size or on the backward route (torch's convolutions pick kernels by batch size: a batch of 4 and
@@ -328,10 +340,12 @@ class TwinEncoder(torch.nn.Module):
         *,
         backward: str = "store",
         budget: RowBudget | None = None,
+        estimate: Callable[[tuple[int, ...]], int] | None = None,
     ) -> None:
         super().__init__()
         self.twin, self.input_name, self.batch, self.backward = twin, input_name, batch, backward
         self.budget = budget or RowBudget("vae_encoder twin")
+        self.estimate = estimate
 
     @property
     def chunk(self) -> int:
@@ -368,6 +382,11 @@ class TwinEncoder(torch.nn.Module):
             return self._run(x, checkpointed=True)
         key = tuple(x.shape[1:])
         cost = self.budget.row_cost.get(key)
+        if cost is None and self.estimate is not None:
+            try:
+                cost = self.budget.row_cost[key] = max(int(self.estimate(key)), MIN_ROW_COST)
+            except Exception as exc:  # an estimate only: fall back to measuring
+                logger.debug("%s: no shape estimate (%s); measuring", self.budget.label, exc)
         if cost is None:  # "auto", first call at this size: measure the first chunk stored, then decide the rest
             with measure_peak() as window:
                 first = self._run(x[: self.chunk], checkpointed=False)
@@ -466,16 +485,22 @@ def build_codec(
 
     twin = OnnxTwin(graph, name=label).to(device)
     if config.verify_twin:
-        h, w = _probe_size(encoder_session, sessions)
+        h, w = _probe_size(encoder_session, config.twin_probe_size or _probe_side(config, export, encoder_session))
+        start = time.perf_counter()
         g = torch.Generator().manual_seed(0)
         probe = (torch.rand(batch or 1, 3, h, w, generator=g) * 2 - 1).numpy()
         probe = probe.astype(encoder_session.inputs["sample"].dtype)
         half = encoder_session.inputs["sample"].dtype == np.float16
         rtol = config.twin_rtol_fp16 if half else config.twin_rtol
         difference = check_twin(twin, graph, {"sample": probe}, rtol=rtol)
-        logger.info("%s: torch twin matches onnxruntime (max relative difference %.2e)", label, difference)
+        logger.info("%s: torch twin matches onnxruntime at %dx%d (max relative difference %.2e, %.1f s)", label,
+                    w, h, difference, time.perf_counter() - start)  # fmt: skip
     budget = RowBudget(f"{label} twin", budget_bytes=budget_bytes(config), call_cap_bytes=None)
-    encoder = TwinEncoder(twin, "sample", batch, backward=config.vae_backward, budget=budget)
+    path = export.models["vae_encoder"]
+    encoder = TwinEncoder(
+        twin, "sample", batch, backward=config.vae_backward, budget=budget,
+        estimate=lambda shape: graph_profile(path, (("sample", (1, *shape)),)).saved,
+    )  # fmt: skip
     return ModuleCodec(encoder, decoder, scaling=scaling, encoder_output=holds)
 
 
@@ -520,10 +545,17 @@ def _tiny_codec(
     )
 
 
-def _probe_size(encoder: OnnxSession, sessions: dict[str, OnnxSession]) -> tuple[int, int]:
-    """A small probe image size the encoder accepts: its static size, else 64 x 64 (8 latent pixels)."""
+def _probe_side(config: OnnxModelConfig, export: ExportFolder, encoder: OnnxSession) -> int:
+    """The twin check's default probe side: the model's resolution, at most 256 and at least 64 (a full-size VAE
+    at 256²: its mid-block attends over 1,024 tokens, as at real size, for ~6 s at load on 2 cores)."""
+    side = min(_resolution(config, export, encoder, 512))
+    return max(64, min(256, side - side % 8))
+
+
+def _probe_size(encoder: OnnxSession, side: int) -> tuple[int, int]:
+    """The probe image size the encoder accepts: its static size, else ``side`` x ``side``."""
     shape = encoder.inputs["sample"].shape
-    return (shape[2] or 64, shape[3] or 64)
+    return (shape[2] or side, shape[3] or side)
 
 
 def load_onnx_model(

@@ -10,9 +10,10 @@ shape, and onnxruntime's symbolic shape inference gives every intermediate tenso
   :data:`ORT_WORKSPACE` (onnxruntime's own buffers: im2col, GEMM packing, arena rounding; measured on SD 1.5 at
   64² latents: 1.03 GiB alive -> 1.5 GiB resident per row). Rows per call are the user's ``unet_batch``, or what
   the budget allows, as :class:`~gaussedit_onnx.batching.RowBudget` will choose.
-* **twin activations per image**: every intermediate tensor of the encoder (autograd keeps them for the backward;
-  SD 1.5 at 512²: 4.6 GiB), for each image at once, or for one with checkpointing (chosen as ``vae_backward``
-  would).
+* **twin activations per image**: the tensors autograd keeps for the backward (the inputs of convolutions,
+  products and norms, the outputs of sigmoids and softmaxes; a fused SiLU keeps x only; views resolved: SD 1.5 at
+  512²: 4.43 GiB), for as many images as ``vae_backward = "auto"`` will store (the budget's share), one more
+  recomputed at a time for the others.
 * **time**: the multiply-adds of every Conv, MatMul and Gemm, over this machine's measured throughput
   (:func:`calibrate_gflops`, a one-second matrix product) times the efficiencies :data:`EFFICIENCY` of each
   engine measured with ``benchmarks/realscale.py``.
@@ -38,15 +39,21 @@ ORT_WORKSPACE = 1.45
 """onnxruntime's resident activations over the tensors alive at once (SD 1.5's UNet, one 64² row, CPU)."""
 
 TWIN_WORKSPACE = 1.0
-"""The twin's stored activations over the sum of the encoder's intermediate tensors (SD 1.5's VAE, 512²)."""
+"""The twin's resident stored activations over :attr:`GraphProfile.saved` (SD 1.5's VAE at 512²: 4.43 GiB
+estimated, 4.1-4.6 GiB measured)."""
 
-EFFICIENCY = {"unet": 0.75, "twin_forward": 0.75, "twin_backward": 0.45, "ort_encoder": 0.9, "tiny": 0.35}
+EFFICIENCY = {"unet": 1.0, "twin_forward": 1.05, "twin_backward": 1.5, "ort_encoder": 1.0, "tiny": 0.7}
+"""Achieved throughput of each part over :func:`calibrate_gflops` (a 768³ float32 matrix product), measured with
+``benchmarks/realscale.py`` on SD 1.5 at 512² on the 2-core AVX2 CPU: UNet 38 GFLOP/s, twin forward 39, twin
+backward (input gradients only: about the forward's multiply-adds) 56, tiny encoder (width 32) 26, against a
+calibration of 36.6. ``ort_encoder`` is assumed like the UNet."""
 
-DEFAULT_GFLOPS = 60.0
-"""Matrix-product throughput assumed without a calibration (a 2-core AVX2 CPU)."""
+DEFAULT_GFLOPS = 37.0
+"""Matrix-product throughput assumed without a calibration (the 2-core AVX2 CPU's)."""
 
-INT8_TIME = 0.85
-"""UNet time with int8 MatMul weights over fp32 (onnxruntime, AVX2 without VNNI: measured 1.1-1.3x faster)."""
+INT8_TIME = 0.92
+"""UNet time with int8 MatMul weights over fp32 (onnxruntime, AVX2 without VNNI: 29.4 s against 32.0 s for a
+64² CFG pair)."""
 """Achieved multiply-add throughput of each part over :func:`calibrate_gflops` (2-core AVX2 CPU, SD 1.5)."""
 
 _ELEMENT_BYTES = {1: 4, 10: 2, 11: 8, 7: 8, 6: 4, 9: 1, 2: 1, 3: 1, 5: 2, 16: 2}
@@ -318,7 +325,7 @@ def plan_model(config, request: PlanRequest) -> ResourcePlan:
         codec_transient = per_image * request.images
         tiny_flops = 2.0 * h * w * 9 * width * width * (3 + 9 / 4 + 9 / 16 + 9 / 64)
         plan.time.append(PlanItem("codec forward (tiny)", seconds=tiny_flops * request.images / (gflops * 1e9 * EFFICIENCY["tiny"])))
-        plan.time.append(PlanItem("codec backward (tiny)", seconds=2 * tiny_flops * request.images / (gflops * 1e9 * EFFICIENCY["tiny"])))
+        plan.time.append(PlanItem("codec backward (tiny)", seconds=tiny_flops * request.images / (gflops * 1e9 * EFFICIENCY["tiny"])))
         if config.tiny_values == "exact":
             plan.time.append(PlanItem("codec forward (onnxruntime)", seconds=encoder.flops * request.images / (gflops * 1e9 * EFFICIENCY["ort_encoder"])))
         plan.transient.append(PlanItem("tiny encoder activations", codec_transient, note=f"{per_image / GIB:.2f} GiB/image"))

@@ -115,6 +115,9 @@ class OnnxSession:
             may differ where the graph allows it, e.g. an embedding table with more rows). onnxruntime ignores
             names the graph lacks: callers pass names read from the graph.
         cpu_mem_arena: onnxruntime's CPU memory arena (``SessionOptions.enable_cpu_mem_arena``).
+        shrink_arena: give the arena's free memory back after every run (onnxruntime's run option
+            ``memory.enable_memory_arena_shrinkage``): a full-size UNet call's 1.5 GiB of activations are not held
+            through the VAE's backward that follows it.
         graph_optimization: ``"all"`` (onnxruntime's default), ``"extended"``, ``"basic"`` or ``"disabled"``.
         disabled_optimizers: onnxruntime graph optimizers to turn off (e.g. ``("ConstantFolding",)`` when an
             overridden initializer feeds a foldable node: folding would bake the graph's own value in).
@@ -135,10 +138,15 @@ class OnnxSession:
         disabled_optimizers: Sequence[str] = (),
         cpu_mem_arena: bool = True,
         graph_optimization: str = "all",
+        shrink_arena: bool = False,
     ) -> None:
         import onnxruntime as ort
 
         self.label = label
+        self._run_options = None
+        if shrink_arena and cpu_mem_arena:
+            self._run_options = ort.RunOptions()
+            self._run_options.add_run_config_entry("memory.enable_memory_arena_shrinkage", "cpu:0")
         options = ort.SessionOptions()
         options.intra_op_num_threads = int(intra_op_threads)
         options.inter_op_num_threads = int(inter_op_threads)
@@ -204,7 +212,7 @@ class OnnxSession:
             array = value.detach().cpu().numpy() if isinstance(value, Tensor) else np.asarray(value)
             arrays[name] = np.ascontiguousarray(array.astype(spec.dtype, copy=False))
         names = list(outputs) if outputs is not None else list(self.outputs)
-        results = self.session.run(names, arrays)
+        results = self.session.run(names, arrays, self._run_options)
         out = {}
         for name, array in zip(names, results):
             tensor = torch.from_numpy(np.asarray(array))
@@ -216,5 +224,5 @@ def session_options(config: Any) -> dict[str, Any]:
     """The :class:`OnnxSession` keyword arguments a model config sets: ``providers``, the thread pools,
     ``cpu_mem_arena`` and ``graph_optimization`` (attributes the config lacks keep :class:`OnnxSession`'s
     defaults)."""
-    keys = ("providers", "intra_op_threads", "inter_op_threads", "cpu_mem_arena", "graph_optimization")
+    keys = ("providers", "intra_op_threads", "inter_op_threads", "cpu_mem_arena", "graph_optimization", "shrink_arena")
     return {k: getattr(config, k) for k in keys if hasattr(config, k)}

@@ -43,11 +43,31 @@ def _prod_reduce(x: Tensor, dims: list[int], keep: bool) -> Tensor:
     return x
 
 
+def _empty_reduction(x: Tensor, dims: list[int], keep: bool, largest: bool) -> Tensor:
+    """ReduceMax/ReduceMin over an empty axis: the identity of the reduction (ONNX: -inf / +inf for floats, the
+    dtype's lowest / highest value for integers, False / True for booleans)."""
+    shape = [1 if d in dims else n for d, n in enumerate(x.shape)] if keep else [
+        n for d, n in enumerate(x.shape) if d not in dims
+    ]
+    if x.dtype == torch.bool:
+        fill: float | bool = not largest
+    elif x.is_floating_point():
+        fill = float("-inf") if largest else float("inf")
+    else:
+        info = torch.iinfo(x.dtype)
+        fill = info.min if largest else info.max
+    return torch.full(shape, fill, dtype=x.dtype, device=x.device)
+
+
 def _amax(x: Tensor, dims: list[int], keep: bool) -> Tensor:
+    if dims and any(x.shape[d] == 0 for d in dims):
+        return _empty_reduction(x, [d % x.dim() for d in dims], keep, largest=True)
     return torch.amax(x, dim=dims, keepdim=keep) if dims else x
 
 
 def _amin(x: Tensor, dims: list[int], keep: bool) -> Tensor:
+    if dims and any(x.shape[d] == 0 for d in dims):
+        return _empty_reduction(x, [d % x.dim() for d in dims], keep, largest=False)
     return torch.amin(x, dim=dims, keepdim=keep) if dims else x
 
 

@@ -57,10 +57,11 @@ def _source_coords(coord: str, out_size: int, in_size: int, scale: float) -> Ten
         return x / s
     if coord == "tf_half_pixel_for_nn":
         return (x + 0.5) / s
-    if coord == "align_corners":
-        if out_size == 1:
+    if coord == "align_corners":  # ONNX's resized length is in_size * scale (not the rounded output size)
+        length = in_size * float(scale)
+        if out_size == 1 or length == 1:
             return torch.zeros_like(x)
-        return x * (in_size - 1) / (out_size - 1)
+        return (x.double() * (in_size - 1) / (length - 1)).float()
     if coord == "pytorch_half_pixel" and out_size == 1:
         return torch.zeros_like(x)
     if coord == "half_pixel_symmetric":
