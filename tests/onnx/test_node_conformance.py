@@ -10,6 +10,8 @@ import pytest
 
 from gaussedit_onnx.node_tests import markdown_table, run_node_tests
 
+pytestmark = pytest.mark.slow  # ~20 s: every reference case of ~110 ops
+
 DOCS = Path(__file__).resolve().parents[2] / "docs" / "models.md"
 BEGIN, END = "<!-- node-tests:begin -->", "<!-- node-tests:end -->"
 
