@@ -52,29 +52,44 @@ def test_run_in_batches_pads_only_static_batches() -> None:
     assert run_in_chunks(5, 3, lambda s: torch.arange(s.start, s.stop)).tolist() == [0, 1, 2, 3, 4]
 
 
-def test_row_budget_measures_one_row_then_fills_the_budget() -> None:
+def test_row_budget_measures_one_row_then_fills_the_budget(monkeypatch) -> None:
+    """The decision logic, with the measured growth injected (the kernel's RSS counters lag under load, so the
+    real measurement is tested on its own above)."""
+    from contextlib import contextmanager
+
+    import gaussedit_onnx.batching as batching
+    from gaussedit.memory import PeakWindow
+
+    @contextmanager
+    def fake_window():
+        window = PeakWindow(start=100 * 2**20)
+        yield window
+        window.peak = window.start + 40 * 2**20  # one row: 40 MiB
+
+    monkeypatch.setattr(batching, "measure_peak", fake_window)
     calls: list[int] = []
 
     def run(rows: slice) -> torch.Tensor:
         calls.append(rows.stop - rows.start)
-        # 40 MiB per row, touched: above glibc's largest mmap threshold, so always fresh pages (never reused ones)
-        scratch = np.ones((rows.stop - rows.start) * 40 * 2**20 // 8)
-        return torch.full((rows.stop - rows.start,), float(scratch.sum() > 0)) + torch.arange(rows.start, rows.stop)
+        return torch.arange(rows.start, rows.stop, dtype=torch.float32) + 1
 
     budget = RowBudget("test", budget_bytes=100 * 2**20)
     out = budget.run(7, "key", run)
-    assert out.tolist() == [float(i + 1) for i in range(7)]
-    assert calls[0] == 1 and sum(calls) == 7
-    cost = budget.row_cost["key"]
-    assert 36 * 2**20 <= cost <= 60 * 2**20  # ~40 MiB measured (allocator noise allowed)
-    assert max(calls[1:]) == max(1, 100 * 2**20 // cost) == 2
+    assert out.tolist() == [float(i + 1) for i in range(7)]  # every row once, in order
+    assert budget.row_cost["key"] == 40 * 2**20
+    assert calls == [1, 2, 2, 2]  # one row measured, then 100 // 40 = 2 rows per call
     calls.clear()
-    budget.run(7, "key", run)  # measured: no single-row call any more
-    assert calls[0] == 2
+    assert budget.run(7, "key", run).tolist() == [float(i + 1) for i in range(7)]
+    assert calls == [2, 2, 2, 1]  # measured: no single-row call any more
     fixed = RowBudget("test", fixed=3)
     calls.clear()
     fixed.run(7, "other", run)
     assert calls == [3, 3, 1]
+    capped = RowBudget("test", budget_bytes=10 * 2**30, call_cap_bytes=80 * 2**20)
+    capped.row_cost["key"] = 40 * 2**20
+    calls.clear()
+    capped.run(7, "key", run)
+    assert calls == [2, 2, 2, 1]  # the per-call cap wins over a large budget
 
 
 def test_unet_chunks_give_the_same_bytes_as_one_call(tiny_export) -> None:
