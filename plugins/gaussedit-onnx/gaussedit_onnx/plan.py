@@ -317,7 +317,6 @@ def plan_model(config, request: PlanRequest) -> ResourcePlan:
         extra = max(unet_transient.bytes + stored_total, backward_peak) - stored_total
         label = "unet activations" if unet_transient.bytes + stored_total >= backward_peak else "twin backward working set"
         plan.transient.append(PlanItem(label, extra, note=unet_transient.note if label.startswith("unet") else ""))
-        codec_transient = stored_total
         plan.minimum_transient = max(per_row * frames, stored + work)
     elif config.vae_gradient == "tiny":
         width = config.tiny_distill.width if not config.tiny_encoder else 64

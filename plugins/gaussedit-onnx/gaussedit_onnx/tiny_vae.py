@@ -141,10 +141,9 @@ def load_tiny_encoder(path: str | Path) -> nn.Module:
     from safetensors.torch import load_file
 
     state = _tiny_state_dict(load_file(str(path)), str(path))
-    first, last = state["layers.0.weight"], state[f"layers.{14}.weight"] if "layers.14.weight" in state else None
-    if last is None:
+    if "layers.14.weight" not in state:
         raise ConfigError(f"{path}: the TAESD encoder has 15 layers; this file's encoder has another shape")
-    module = TinyEncoder(latent_channels=last.shape[0], width=first.shape[0])
+    module = TinyEncoder(latent_channels=state["layers.14.weight"].shape[0], width=state["layers.0.weight"].shape[0])
     try:
         module.load_state_dict(state, strict=True)
     except RuntimeError as exc:
