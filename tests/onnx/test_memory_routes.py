@@ -26,11 +26,16 @@ ROOT = Path(__file__).resolve().parents[2]
 
 # ------------------------------------------------------------------------------------------ process memory
 def test_peak_window_sees_an_allocation_and_the_overall_peak_survives_the_reset() -> None:
+    import mmap
+
     before = peak_rss()
     with measure_peak() as window:
-        block = np.ones(64 * 2**20 // 8)  # 64 MiB, touched
-        block.sum()
-    del block
+        # 64 MiB of fresh pages, each touched (an anonymous mapping: malloc could hand back memory already
+        # resident, which no resident-set counter sees grow; a clean-clone CI run read 0 growth for np.ones)
+        block = mmap.mmap(-1, 64 * 2**20)
+        for offset in range(0, len(block), mmap.PAGESIZE):
+            block[offset] = 1
+    block.close()
     assert window.growth >= 48 * 2**20
     assert window.overall >= max(before, window.peak)
     assert current_rss() > 0 and available_memory() > 0
@@ -90,6 +95,27 @@ def test_row_budget_measures_one_row_then_fills_the_budget(monkeypatch) -> None:
     calls.clear()
     capped.run(7, "key", run)
     assert calls == [2, 2, 2, 1]  # the per-call cap wins over a large budget
+    floored = RowBudget("test", budget_bytes=100 * 2**20, estimate=lambda key: 60 * 2**20)
+    calls.clear()
+    floored.run(3, "key", run)
+    assert floored.row_cost["key"] == 60 * 2**20  # the shapes' estimate floors a low measurement
+    assert calls == [1, 1, 1]
+    broken = RowBudget("test", budget_bytes=100 * 2**20, estimate=lambda key: 1 / 0)
+    broken.run(3, "key", run)
+    assert broken.row_cost["key"] == 40 * 2**20  # a failing estimate leaves the measurement alone
+
+
+def test_unet_row_estimate_follows_the_graph_shapes(tiny_export) -> None:
+    from gaussedit_onnx.plan import unet_row_estimate
+
+    pipe = tiny_export()
+    estimate = unet_row_estimate(pipe.folder / "unet" / "model.onnx")
+    one = estimate((4, 8, 8))
+    assert one > 0
+    assert estimate((4, 16, 16)) > 3 * one  # activations scale with the latent's area
+    assert estimate(((4, 8, 8), 2)) > one  # a two-frame group holds two rows
+    model = load_onnx_model(OnnxModelConfig(path=str(pipe.folder), intra_op_threads=1))
+    assert model.denoiser.budget.estimate is not None
 
 
 def test_unet_chunks_give_the_same_bytes_as_one_call(tiny_export) -> None:

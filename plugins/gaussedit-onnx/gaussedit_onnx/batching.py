@@ -5,7 +5,8 @@
 * :class:`RowBudget` decides how many rows one call of a large graph (a full-size UNet: ~1.5 GiB of activations
   per 64² latent row in onnxruntime) may take: a fixed number when the user set one, else as many as fit in the
   memory budget, from the per-row cost **measured** on the first call of each input shape (that call runs one
-  row alone; its resident-set growth is the cost). The budget is ``budget_bytes`` when given, else
+  row alone; its resident-set growth is the cost, never less than the graph's own estimate from its shapes when
+one is given: the kernel's counters miss memory an allocator reuses). The budget is ``budget_bytes`` when given, else
   ``fraction`` (a third) of the memory available at the call (:func:`gaussedit.memory.available_memory`), so a
   run adapts to what else the machine holds and leaves room for the other model and the backward. On a CPU a
   call is also capped at ``call_cap_bytes`` (2 GiB) of activations: rows beyond that buy no speed there (one
@@ -86,6 +87,8 @@ class RowBudget:
         budget_bytes: memory the calls may use beyond what is resident (None: ``fraction`` of the available).
         fraction: share of the available memory used when ``budget_bytes`` is None.
         call_cap_bytes: most activations per call (None: no cap; GPU providers).
+        estimate: input-shape key -> bytes per row from the graph's shapes (a floor under the measurement, which
+            reads low where an allocator reuses memory already resident; None: the measurement alone).
 
     Attributes:
         row_cost: input-shape key -> measured bytes per row.
@@ -96,6 +99,7 @@ class RowBudget:
     budget_bytes: int | None = None
     fraction: float = DEFAULT_FRACTION
     call_cap_bytes: int | None = CPU_CALL_CAP
+    estimate: Callable[[Hashable], int] | None = None
     row_cost: dict[Hashable, int] = field(default_factory=dict)
 
     def budget(self) -> int:
@@ -112,6 +116,15 @@ class RowBudget:
             return None
         return max(1, self.budget() // cost)
 
+    def _estimated(self, key: Hashable) -> int:
+        if self.estimate is None:
+            return 0
+        try:
+            return max(0, int(self.estimate(key)))
+        except Exception as exc:  # an estimate only: the measurement stands alone
+            logger.debug("%s: no shape estimate at %s (%s)", self.label, key, exc)
+            return 0
+
     def run(self, rows: int, key: Hashable, run: Callable[[slice], Tensor]) -> Tensor:
         """``run`` over all ``rows`` in chunks this budget allows; the first call of a new ``key`` measures."""
         size = self.rows_for(key)
@@ -119,12 +132,14 @@ class RowBudget:
             return run_in_chunks(rows, size, run)
         with measure_peak() as window:
             first = run(slice(0, 1))
-        cost = max(window.growth, MIN_ROW_COST)
+        estimated = self._estimated(key)
+        cost = max(window.growth, estimated, MIN_ROW_COST)
         self.row_cost[key] = cost
         size = max(1, self.budget() // cost)
         logger.info(
-            "%s: %.2f GiB of activations per row (measured at %s); %d row(s) per call in a budget of %.1f GiB",
-            self.label, cost / GIB, key, size, gib(self.budget()),
+            "%s: %.2f GiB of activations per row at %s (measured %.2f, estimated from the shapes %.2f); %d row(s) "
+            "per call in a budget of %.1f GiB",
+            self.label, cost / GIB, key, window.growth / GIB, estimated / GIB, size, gib(self.budget()),
         )  # fmt: skip
         if rows == 1:
             return first

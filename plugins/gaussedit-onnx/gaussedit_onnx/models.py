@@ -54,7 +54,7 @@ from gaussedit_onnx.concepts import OnnxConceptSupport, export_fingerprint
 from gaussedit_onnx.decoded_target import DecodedTargetEncoder
 from gaussedit_onnx.graph import load_model, without_random_ops
 from gaussedit_onnx.layout import ACCEPTED_LAYOUTS, ExportFolder, find_export
-from gaussedit_onnx.plan import graph_profile, plan_model
+from gaussedit_onnx.plan import graph_profile, plan_model, unet_row_estimate
 from gaussedit_onnx.session import OnnxSession, TensorSpec, session_options
 from gaussedit_onnx.tiny_vae import DistillOptions
 
@@ -591,7 +591,7 @@ def load_onnx_model(
         frames=frames,
         azimuth_offset_deg=getattr(config, "azimuth_offset_deg", 0.0),
         budget=RowBudget(export.label("unet"), fixed=config.unet_batch, budget_bytes=budget_bytes(config),
-                         call_cap_bytes=call_cap(config.providers)),
+                         call_cap_bytes=call_cap(config.providers), estimate=unet_row_estimate(export.models["unet"])),
     )
     text_encoder = OnnxTextEncoder(sessions["text_encoder"], load_clip_tokenizer(export.tokenizer))
     codec = build_codec(config, export, sessions, device, fingerprint=fingerprint)

@@ -231,23 +231,37 @@ def calibrate_gflops(seconds: float = 1.0) -> float:
     return flops / (time.perf_counter() - start) / 1e9
 
 
-def _unet_dims(export, request: PlanRequest, rows: int) -> tuple[tuple[str, tuple[int, ...]], ...]:
+def unet_dims(unet_path: Path, latent_hw: tuple[int, int], rows: int) -> tuple[tuple[str, tuple[int, ...]], ...]:
+    """The UNet graph's input shapes for ``rows`` rows of ``latent_hw`` latents (graph_profile's ``input_dims``)."""
     import onnx
 
-    model = onnx.load(str(export.models["unet"]), load_external_data=False)
+    model = onnx.load(str(unet_path), load_external_data=False)
     inputs = {v.name: v for v in model.graph.input}
     hidden = inputs["encoder_hidden_states"].type.tensor_type.shape.dim
     length = hidden[1].dim_value or 77
     width = hidden[2].dim_value or 768
     sample = inputs["sample"].type.tensor_type.shape.dim
     channels = sample[1].dim_value or 4
-    h, w = request.resolution[0] // 8, request.resolution[1] // 8
+    h, w = latent_hw
     dims: list[tuple[str, tuple[int, ...]]] = [("sample", (rows, channels, h, w)), ("encoder_hidden_states", (rows, length, width))]
     timestep = inputs["timestep"].type.tensor_type.shape.dim
     dims.append(("timestep", (rows,) if len(timestep) else ()))
     if "camera" in inputs:
         dims.append(("camera", (rows, 16)))
     return tuple(dims)
+
+
+def unet_row_estimate(unet_path: Path):
+    """``key -> bytes``: the resident activations of one call's row (one sample's frames for MVDream) from the
+    UNet graph's shapes, for :class:`~gaussedit_onnx.batching.RowBudget`'s ``estimate``. Keys are ``(C, h, w)``
+    or ``((C, h, w), frames)``, as :class:`~gaussedit_onnx.models.OnnxUNet` makes them."""
+
+    def estimate(key) -> int:
+        shape, rows = (key[0], int(key[1])) if len(key) == 2 and isinstance(key[0], tuple) else (key, 1)
+        profile = graph_profile(Path(unet_path), unet_dims(unet_path, (int(shape[-2]), int(shape[-1])), rows))
+        return int(profile.peak_live * ORT_WORKSPACE)
+
+    return estimate
 
 
 def plan_model(config, request: PlanRequest) -> ResourcePlan:
@@ -258,7 +272,8 @@ def plan_model(config, request: PlanRequest) -> ResourcePlan:
     plan = ResourcePlan()
     frames = int(getattr(config, "frames", 1))
     rows = request.images * (2 if request.cfg else 1)
-    unet = graph_profile(export.models["unet"], _unet_dims(export, request, 1))
+    latent_hw = (request.resolution[0] // 8, request.resolution[1] // 8)
+    unet = graph_profile(export.models["unet"], unet_dims(export.models["unet"], latent_hw, 1))
     unet_weights = unet.weights
     if config.unet_quantization == "int8":
         unet_weights = unet.weights - unet.matmul_weight_bytes * 3 // 4
