@@ -13,8 +13,10 @@ time included, so that numba's cache of the unmutated kernels stays valid (a mut
 cache of its own). A mutant is caught when pytest reports a failure. The table at the end lists every mutant;
 the exit status is 0 only when every mutant was caught.
 
-The list holds the seven bugs of issue 16 (four the suite caught from the start, three it did not), a few more, and
-two of issue 14's frozen rows.
+The list holds the seven bugs of issue 16 (four the suite caught from the start, three it did not), a few more,
+two of issue 14's frozen rows, and issue 28's: its two survivors of round 2, bugs in the code of issue 20, and bugs
+in the formulas of docs/formulas.md and in code that had no mutant (batch fingerprints, concept cache keys, the
+up-axis estimate).
 This script prints its results; it is not part of the test suite (it runs the suite, many times).
 """
 
@@ -52,6 +54,7 @@ ELEMENTWISE = "plugins/gaussedit-onnx/gaussedit_onnx/ops/elementwise.py"
 NODE_TESTS = "tests/onnx/test_node_conformance.py"
 BWD_TERMS = "        v_s, v_al = _grad_terms(st, q, vis, m, ok, ra, t_now, fac, simd.fma(c2, g2, simd.fma(c1, g1, c0 * g0)))\n"
 CPU_VS_TORCH = "tests/render/test_render_cpu_vs_torch.py"
+FORMULAS = "tests/formulas/test_paper_formulas.py"
 
 MUTANTS = (
     # ---- issue 16: caught from the start
@@ -152,7 +155,39 @@ MUTANTS = (
            "plugins/gaussedit-onnx/gaussedit_onnx/tiny_vae.py",
            (('{"export": self.fingerprint, "scene": scene_key, "options"', '{"export": self.fingerprint, "options"'),),
            ("tests/onnx/test_tiny_vae.py",)),
-
+    # ---- issue 28: formulas of docs/formulas.md, and code that had no mutant
+    Mutant("sds-weight-sqrt", "SDS weights by sqrt(1 - ᾱ_t) instead of 1 - ᾱ_t", "gaussedit/guidance/sds.py",
+           (('    if weighting == "sds":\n        return 1.0 - alpha_bar\n',
+             '    if weighting == "sds":\n        return (1.0 - alpha_bar).sqrt()\n'),),
+           (FORMULAS,)),
+    Mutant("cfg-scale-on-uncond", "classifier-free guidance scales from the conditional side", "gaussedit/guidance/sds.py",
+           (("    return eps_uncond + scale * (eps_cond - eps_uncond)\n",
+             "    return eps_cond + scale * (eps_uncond - eps_cond)\n"),),
+           (FORMULAS,)),
+    Mutant("timestep-hi-rounded", "the upper timestep bound rounded instead of floored (0.98 · 1000 exact, 0.55 not)",
+           "gaussedit/guidance/sds.py",
+           (("    t_hi = max(min(int(hi * num_train_timesteps), last), t_lo)\n",
+             "    t_hi = max(min(int(hi * num_train_timesteps + 0.5) + 1, last), t_lo)\n"),),
+           (FORMULAS,)),
+    Mutant("lr-scales-rotations-swapped", "the log-scales get the rotations' learning rate and back",
+           "gaussedit/edit/engine.py",
+           (('    "log_scales": "scales",\n    "quats": "rotations",\n', '    "log_scales": "rotations",\n    "quats": "scales",\n'),),
+           (FORMULAS,)),
+    Mutant("batch-fingerprint-ignores-threads", "a batch job's fingerprint leaves out its thread count",
+           "gaussedit/batch/jobs.py",
+           (('        "threads": job.threads,\n    }\n', '    }\n'),), ("tests/batch/test_batch_fingerprint.py",)),
+    Mutant("batch-fingerprint-concept-path", "a batch job's fingerprint hashes the concept file's path, not its bytes",
+           "gaussedit/batch/jobs.py",
+           (('payload["concept_sha256"] = hashlib.sha256(job.concept.read_bytes()).hexdigest()',
+             'payload["concept_sha256"] = hashlib.sha256(str(job.concept).encode()).hexdigest()'),),
+           ("tests/batch/test_batch_fingerprint.py",)),
+    Mutant("concept-key-ignores-category", "a learned concept is cached without its category in the key",
+           "gaussedit/concepts/cache.py",
+           (("model.fingerprint or model.name, category, settings]", "model.fingerprint or model.name, settings]"),),
+           ("tests/concepts/test_concept_cache_key.py",)),
+    Mutant("up-axis-top-slab", "the up-axis estimate weighs the top slab of each direction instead of the bottom",
+           "gaussedit/scene/up_axis.py",
+           (("        height = sign * x[:, a]\n", "        height = -sign * x[:, a]\n"),), ("tests/scene/test_up_axis.py",)),
 )
 
 
