@@ -34,7 +34,7 @@ from gaussedit.models.torch_modules import ModuleDenoiser, TorchModules, diffusi
 from gaussedit.protocols import Prompt
 from gaussedit_onnx.export import export_module, export_tiny_pipeline
 from gaussedit_onnx.graph import load_model
-from gaussedit_onnx.models import OnnxUNet
+from gaussedit_onnx.networks import OnnxUNet
 from gaussedit_onnx.session import OnnxSession
 from gaussedit_onnx.twin import OnnxTwin
 

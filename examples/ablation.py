@@ -40,7 +40,7 @@ def refiner_override(model: str) -> str:
 
 def run_row(name: str, overrides: list[str], args: argparse.Namespace, scene, roi: str) -> dict:
     from gaussedit.edit import load_edit_config, run_edit
-    from gaussedit.edit.checkpoint import list_checkpoints
+    from gaussedit.run.folder import list_checkpoints
 
     out = Path(args.out) / name.replace("/", "").replace(" ", "-")
     report_file = out / "report.json"

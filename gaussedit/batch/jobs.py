@@ -621,7 +621,7 @@ def _check_components(config: Any, registry: Any, fail: Any) -> None:
 
 def _scene_info(job: Job, scenes: dict[Path, tuple[str, Any, int]], fail: Any) -> tuple[str, Any, int]:
     """(fingerprint, centres, count) of the job's scene, loaded once per path."""
-    from gaussedit.edit.checkpoint import scene_fingerprint
+    from gaussedit.scene.fingerprint import scene_fingerprint
     from gaussedit.errors import GaussEditError
     from gaussedit.io import load_scene
 

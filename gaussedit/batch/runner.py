@@ -158,7 +158,7 @@ def folder_state(run_dir: Path, fingerprint: str, label: str) -> FolderState:
         JobFolderError: the folder holds another job definition's run (its ``job.json`` fingerprint differs), or
             files that are not a batch job's; one line telling to remove the folder or rename the job.
     """
-    from gaussedit.edit.checkpoint import list_checkpoints
+    from gaussedit.run.folder import list_checkpoints
 
     run_dir = Path(run_dir)
     if not run_dir.exists() or (run_dir.is_dir() and not any(run_dir.iterdir())):
@@ -378,7 +378,7 @@ def run_job(
 
 def _run_edit(spec: JobSpec, run_dir: Path, label: str, registry: Any) -> Any:
     from gaussedit.edit import load_edit_config, run_edit
-    from gaussedit.edit.checkpoint import list_checkpoints
+    from gaussedit.run.folder import list_checkpoints
 
     overrides = list(spec.overrides)
     if spec.image:
@@ -396,7 +396,8 @@ def _run_edit(spec: JobSpec, run_dir: Path, label: str, registry: Any) -> Any:
 def _resumable(run_dir: Path, label: str) -> bool:
     """Whether a checkpoint of the folder loads; when none does, each is set aside as ``*.damaged`` (one warning)
     and the job starts again (its result is the same bytes)."""
-    from gaussedit.edit.checkpoint import DAMAGED_SUFFIX, DamagedCheckpoint, list_checkpoints, load_checkpoint
+    from gaussedit.run.checkpoint import DamagedCheckpoint, load_checkpoint
+    from gaussedit.run.folder import DAMAGED_SUFFIX, list_checkpoints
 
     found = list_checkpoints(run_dir)
     for path in reversed(found):

@@ -209,7 +209,7 @@ def _resume_config(run_dir: Path, iterations: int | None, hook_overrides: list[s
     hooks.*`` applied (hooks observe a run without changing its result, so they may differ on resume)."""
     from gaussedit.config import apply_overrides
     from gaussedit.edit import edit_config_from_dict
-    from gaussedit.edit.checkpoint import resume_checkpoint
+    from gaussedit.run.checkpoint import resume_checkpoint
 
     _, data = resume_checkpoint(run_dir)  # the checkpoint run_edit will pick (a damaged newest one is set aside)
     stored = dict(data.state["config"])
@@ -247,7 +247,7 @@ def demo_config(iterations: int, seed: int, prompt: str, roi: str):
 
 def run_demo_command(args: argparse.Namespace) -> int:
     from gaussedit.edit import EditEngine, EditInterrupted, check_out_dir
-    from gaussedit.edit.run_folder import clean_out_dir
+    from gaussedit.run.folder import clean_out_dir
     from gaussedit.io import save_scene
     from gaussedit.scene.procedural import cube_on_ground
 

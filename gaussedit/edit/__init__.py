@@ -7,14 +7,14 @@
 See ``docs/editing.md``.
 """
 
-from gaussedit.edit.checkpoint import (
+from gaussedit.run.checkpoint import (
     CheckpointError,
     DamagedCheckpoint,
     latest_checkpoint,
-    list_checkpoints,
     load_checkpoint,
     resume_checkpoint,
 )
+from gaussedit.run.folder import list_checkpoints
 from gaussedit.edit.config import (
     DensifyConfig,
     EditConfig,

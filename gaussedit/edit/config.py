@@ -78,6 +78,17 @@ class LearningRates:
     sh_rest: float = 2.5e-3
 
 
+LR_KEYS = {
+    "means": "means",
+    "log_scales": "scales",
+    "quats": "rotations",
+    "opacity_logits": "opacity",
+    "sh_dc": "sh_dc",
+    "sh_rest": "sh_rest",
+}
+"""Gaussian field -> its learning-rate key in ``[edit.lr]``."""
+
+
 @dataclass
 class TimestepSchedule:
     """Piecewise-constant SDS timestep range: ``ranges[k]`` applies from ``milestones[k-1]`` (0-based iteration)

@@ -42,10 +42,12 @@ from torch import Tensor
 from gaussedit.cameras.camera import Cameras
 from gaussedit.config import config_to_dict
 from gaussedit.devices import check_device
-from gaussedit.edit import checkpoint as ckpt
+from gaussedit.run import checkpoint as ckpt
+from gaussedit.run import folder as run_folder
+from gaussedit.scene.fingerprint import scene_fingerprint
 from gaussedit.edit.adapt import adapt_codecs
 from gaussedit.edit.concepts import apply_concept, build_concept, check_resume_concept, concept_summary
-from gaussedit.edit.config import EditPipelineConfig, edit_config_from_dict, load_edit_config
+from gaussedit.edit.config import LR_KEYS, EditPipelineConfig, edit_config_from_dict, load_edit_config
 from gaussedit.edit.densify import DensifyStats, densify_and_prune, is_densify_step, remap_adam_state
 from gaussedit.edit.export import prepare_mesh, write_mesh
 from gaussedit.edit.failures import stop_run
@@ -58,7 +60,7 @@ from gaussedit.edit.rendering import StepRenderer, scene_context, wants_scene_re
 from gaussedit.edit.resolution import mismatch_warning, resolution_from_pipeline, with_render_resolution
 from gaussedit.edit.report import REPORT_VERSION, software_versions, write_json
 from gaussedit.edit.roi import ROI, parse_roi, roi_from_mapping, split_scene
-from gaussedit.edit.run_folder import AFTER_FILE, BEFORE_FILE, REPORT_FILE, SCENE_FILE, check_out_dir, clean_out_dir
+from gaussedit.run.folder import AFTER_FILE, BEFORE_FILE, REPORT_FILE, SCENE_FILE, check_out_dir, clean_out_dir
 from gaussedit.edit.schedule import STREAM_INIT, iteration_generator, make_generator, plan_step
 from gaussedit.edit.views import check_view_setup, sampler_up_axis, step_views
 from gaussedit.errors import ConfigError, GaussEditError, PluginError
@@ -70,16 +72,6 @@ from gaussedit.scene.gaussians import TENSOR_FIELDS, Gaussians
 
 logger = logging.getLogger(__name__)
 
-
-LR_KEYS = {
-    "means": "means",
-    "log_scales": "scales",
-    "quats": "rotations",
-    "opacity_logits": "opacity",
-    "sh_dc": "sh_dc",
-    "sh_rest": "sh_rest",
-}
-"""Gaussian field -> its learning-rate key in ``[edit.lr]``."""
 
 LOOP_PHASES = ("views", "context", "render", "guidance", "backward", "optimizer", "densify")
 
@@ -181,17 +173,6 @@ def resolve_roi(spec: str | Mapping[str, Any] | ROI | None) -> ROI:
     return parse_roi(spec) if isinstance(spec, str) else roi_from_mapping(spec)
 
 
-def _activate(g: Gaussians) -> dict[str, Tensor]:
-    """Renderer inputs of a scene: means, quats, linear scales, opacities, SH coefficients (N, K, 3)."""
-    return {
-        "means": g.means,
-        "quats": g.quats,
-        "scales": torch.exp(g.log_scales),
-        "opacities": torch.sigmoid(g.opacity_logits),
-        "colors": torch.cat([g.sh_dc[:, None, :], g.sh_rest], dim=1),
-    }
-
-
 class EditEngine:
     """One edit: set up (ROI, initialization, components) on construction, then :meth:`run`.
 
@@ -229,7 +210,7 @@ class EditEngine:
         self.device = check_device(config.device)
         self.timer = PhaseTimer()
         self.input_scene = scene.to(self.device).validate()
-        self.fingerprint = ckpt.scene_fingerprint(self.input_scene)
+        self.fingerprint = scene_fingerprint(self.input_scene)
         self.roi = resolve_roi(config.roi)
         self.prompts = build_prompts(config.prompt)
         self.sh_degree = self.input_scene.sh_degree
@@ -243,7 +224,7 @@ class EditEngine:
         init = initialize_edit(self.split, config.init, make_generator(config.seed, STREAM_INIT))
         self.untouched = init.untouched
         self.n_edit_initial = init.n_edit
-        self._untouched_act = {k: v.detach() for k, v in _activate(self.untouched).items()}
+        self._untouched_act = {k: v.detach() for k, v in self.untouched.render_inputs().items()}
         self._roi_tensors = {
             "object_center": self.roi.center.to(self.device, self.dtype),
             "object_half_extents": self.roi.half_extents.to(self.device, self.dtype),
@@ -356,13 +337,13 @@ class EditEngine:
 
     # ------------------------------------------------------------------ rendering
     def _edit_act(self) -> dict[str, Tensor]:
-        return _activate(Gaussians(**self.params))
+        return Gaussians(**self.params).render_inputs()
 
     def rasterize(
         self, parts: list[dict[str, Tensor]], cameras: Cameras, *, render_mode: str = "RGB",
         background: Tensor | None = None, frozen_rows: int = 0,
     ) -> tuple[Tensor, Tensor]:
-        """Render the concatenation of activated parts (see :func:`_activate`) over a solid background; the first
+        """Render the concatenation of activated parts (see :meth:`Gaussians.render_inputs`) over a solid background; the first
         ``frozen_rows`` need no gradients (:class:`gaussedit.edit.rendering.StepRenderer`).
 
         Returns:
@@ -501,7 +482,7 @@ class EditEngine:
         }
 
     def checkpoint_data(self) -> ckpt.CheckpointData:
-        """The current state as a :class:`~gaussedit.edit.checkpoint.CheckpointData`."""
+        """The current state as a :class:`~gaussedit.run.checkpoint.CheckpointData`."""
         optimizer: dict[str, dict[str, Tensor]] = {}
         for group in self.optimizer.param_groups:
             state = self.optimizer.state.get(group["params"][0])
@@ -581,7 +562,7 @@ class EditEngine:
         if self.out_dir is not None:
             if self._mutating:  # cannot happen with the SIGINT guard; keep the last periodic checkpoint
                 logger.warning("interrupted during a parameter update; keeping the last periodic checkpoint")
-                found = ckpt.list_checkpoints(self.out_dir)
+                found = run_folder.list_checkpoints(self.out_dir)
                 path = found[-1] if found else None
             else:
                 path = self.save_checkpoint()
@@ -624,7 +605,7 @@ class EditEngine:
         log_up_axis(self)  # the up axis and where it came from (a warning when an estimate is unsure)
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
-            ckpt.remove_stale_temporaries(self.out_dir)  # left by a killed write (--force, --resume)
+            run_folder.remove_stale_temporaries(self.out_dir)  # left by a killed write (--force, --resume)
         hooks.gaussedit_edit_start(
             config=self.config, scene=self.scene(), edited_count=self.n_edit, out_dir=self.out_dir
         )
@@ -657,7 +638,7 @@ class EditEngine:
                 self.save_checkpoint()
             return self._finish()
         except KeyboardInterrupt:  # while writing outputs: the final checkpoint (if written) resumes to them
-            found = ckpt.list_checkpoints(self.out_dir) if self.out_dir is not None else []
+            found = run_folder.list_checkpoints(self.out_dir) if self.out_dir is not None else []
             raise EditInterrupted(self.step, found[-1] if found else None, self.out_dir) from None
 
     # ------------------------------------------------------------------ outputs
@@ -668,7 +649,7 @@ class EditEngine:
     @torch.no_grad()
     def render_views(self, scene: Gaussians, cameras: Cameras, *, chunk: int = 4) -> tuple[Tensor, Tensor]:
         """Renders (C, H, W, 3) and alphas (C, H, W, 1) of a scene over the edit background, no grad."""
-        act = _activate(scene.to(self.device, self.dtype))
+        act = scene.to(self.device, self.dtype).render_inputs()
         outs = [self.rasterize([act], cameras[i : i + chunk]) for i in range(0, len(cameras), chunk)]
         return torch.cat([o[0][..., :3] for o in outs]).cpu(), torch.cat([o[1] for o in outs]).cpu()
 

@@ -11,12 +11,12 @@ import logging
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from gaussedit.run.folder import MESH_FILE
+
 if TYPE_CHECKING:
     from gaussedit.edit.engine import EditEngine
 
 logger = logging.getLogger(__name__)
-
-MESH_FILE = "edited_mesh"
 
 
 def prepare_mesh(engine: "EditEngine") -> tuple[Any, str] | None:

@@ -19,7 +19,8 @@ import shutil
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from gaussedit.edit import checkpoint as ckpt
+from gaussedit.run import checkpoint as ckpt
+from gaussedit.run import folder as run_folder
 from gaussedit.edit.report import write_json
 from gaussedit.errors import GaussEditError
 from gaussedit.registry.failures import PluginFailure, error_line
@@ -58,10 +59,10 @@ def _checkpoint_at_failure(engine: EditEngine) -> Path | None:
     """The checkpoint the run resumes from: a new one of the current state when that is safe, else the newest."""
     if engine.out_dir is None:
         return None
-    found = ckpt.list_checkpoints(engine.out_dir) if engine.out_dir.is_dir() else []
+    found = run_folder.list_checkpoints(engine.out_dir) if engine.out_dir.is_dir() else []
     newest = found[-1] if found else None
     consistent = not engine._mutating and engine.refine_stage is None and engine.step > 0
-    if consistent and (newest is None or newest.name != ckpt.checkpoint_name(engine.step)):
+    if consistent and (newest is None or newest.name != run_folder.checkpoint_name(engine.step)):
         try:  # no hooks: a hook may be what failed
             return ckpt.save_checkpoint(engine.out_dir, engine.checkpoint_data(),
                                         keep=engine.config.edit.keep_checkpoints)  # fmt: skip

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from gaussedit.cameras.camera import Cameras
-from gaussedit.edit.run_folder import TURNTABLE_FILE
+from gaussedit.run.folder import TURNTABLE_FILE
 
 logger = logging.getLogger(__name__)
 

@@ -194,7 +194,7 @@ def _scene(scene: Gaussians | str | os.PathLike[str], what: str) -> tuple[Gaussi
 
 
 def _scene_fingerprint(g: Gaussians) -> str:
-    from gaussedit.edit.checkpoint import scene_fingerprint
+    from gaussedit.scene.fingerprint import scene_fingerprint
 
     return scene_fingerprint(g)
 

@@ -35,8 +35,9 @@ import torch
 from torch import Tensor
 
 from gaussedit.cameras.camera import Cameras
-from gaussedit.edit import checkpoint as ckpt
+from gaussedit.run import checkpoint as ckpt
 from gaussedit.edit.numerics import NumericalGuard, describe_component
+from gaussedit.edit.config import LR_KEYS
 from gaussedit.edit.progress import LoopProgress
 from gaussedit.edit.schedule import make_generator
 from gaussedit.errors import ConfigError
@@ -113,8 +114,6 @@ class RefineStage:
         return cams.resized(width, height) if (cams.width, cams.height) != (width, height) else cams
 
     def _setup_gaussians(self) -> None:
-        from gaussedit.edit.engine import LR_KEYS
-
         engine = self.engine
         lr = self.config.lr
         self.attributes = [a for a in self.config.attributes if engine.params[a].numel() > 0]
@@ -167,11 +166,10 @@ class RefineStage:
         ``initial`` renders the mesh route with the extracted vertex colours (the first targets' input)."""
         engine = self.engine
         if self.config.route == "gaussians":
-            from gaussedit.edit.engine import _activate
             from gaussedit.scene.gaussians import Gaussians
 
             fields = {k: (v if k in self.attributes else v.detach()) for k, v in engine.params.items()}
-            renders, _ = engine.rasterize([_activate(Gaussians(**fields))], cameras[index])
+            renders, _ = engine.rasterize([Gaussians(**fields).render_inputs()], cameras[index])
             return renders[..., :3]
         from gaussedit.mesh.raster import shade_texture, shade_vertex_colors
 
@@ -362,8 +360,6 @@ class RefineStage:
 
 def _refine_guard(config: Any) -> NumericalGuard:
     """The numerical guard of stage 3 for an edit pipeline ``config``."""
-    from gaussedit.edit.engine import LR_KEYS
-
     lr_keys = {name: f"refine.lr.{key}" for name, key in LR_KEYS.items()} | {"color": "refine.mesh_lr"}
     return NumericalGuard("stage 3 (refinement)", describe_component("renderer", config.renderer),
                           {"reconstruction": "the reconstruction loss (L1 + D-SSIM)"}, lr_keys)  # fmt: skip

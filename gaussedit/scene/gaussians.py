@@ -154,6 +154,12 @@ class Gaussians:
         """(N, (degree+1)², 3) all SH coefficients, DC first: the ``colors`` argument of a renderer."""
         return torch.cat([self.sh_dc[:, None, :], self.sh_rest], dim=1)
 
+    def render_inputs(self) -> dict[str, Tensor]:
+        """The renderer's inputs, activated: ``means`` (N, 3), ``quats`` (N, 4) wxyz, ``scales`` (N, 3) linear,
+        ``opacities`` (N,) in (0, 1), ``colors`` (N, K, 3) SH coefficients (differentiable wrt the fields)."""
+        return {"means": self.means, "quats": self.quats, "scales": self.scales, "opacities": self.opacities,
+                "colors": self.sh_coeffs}  # fmt: skip
+
     def tensors(self) -> Iterator[tuple[str, Tensor]]:
         for name in TENSOR_FIELDS:
             yield name, getattr(self, name)

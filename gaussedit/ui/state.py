@@ -329,7 +329,7 @@ class UiSession:
             return PollResult(state, progress, status, preview, self._result_label)
 
     def _load_checkpoint(self, view: _RunView, progress: Progress) -> SplatArrays | None:
-        from gaussedit.edit.checkpoint import load_checkpoint
+        from gaussedit.run.checkpoint import load_checkpoint
 
         try:
             data = load_checkpoint(progress.checkpoint)  # type: ignore[arg-type]

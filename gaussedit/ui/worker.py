@@ -31,7 +31,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from gaussedit.edit.checkpoint import list_checkpoints
+from gaussedit.run.folder import list_checkpoints
 from gaussedit.errors import GaussEditError
 
 logger = logging.getLogger(__name__)

@@ -29,7 +29,7 @@ from pathlib import Path
 import pytest
 
 from gaussedit.cli.main import main
-from gaussedit.edit.checkpoint import list_checkpoints
+from gaussedit.run.folder import list_checkpoints
 from gaussedit.testing import pip_install, write_distribution
 
 pytestmark = [pytest.mark.slow, pytest.mark.skipif(not hasattr(signal, "SIGKILL"), reason="needs POSIX signals")]

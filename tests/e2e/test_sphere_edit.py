@@ -22,7 +22,7 @@ import torch
 from gaussedit.cameras.orbit import orbit_views
 from gaussedit.cli.main import main
 from gaussedit.edit.evaluate import iou, mean_object_colour, sphere_silhouette
-from gaussedit.edit.checkpoint import scene_fingerprint
+from gaussedit.scene.fingerprint import scene_fingerprint
 from gaussedit.edit import load_edit_config
 from gaussedit.edit.roi import parse_roi
 from gaussedit.io import load_scene

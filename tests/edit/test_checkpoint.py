@@ -11,18 +11,17 @@ import numpy as np
 import pytest
 import torch
 
-from gaussedit.edit.checkpoint import (
+from gaussedit.run.checkpoint import (
     CheckpointData,
     CheckpointError,
     DamagedCheckpoint,
     latest_checkpoint,
-    list_checkpoints,
     load_checkpoint,
-    remove_stale_temporaries,
     resume_checkpoint,
     save_checkpoint,
-    scene_fingerprint,
 )
+from gaussedit.run.folder import list_checkpoints, remove_stale_temporaries
+from gaussedit.scene.fingerprint import scene_fingerprint
 from gaussedit.io.atomic import atomic_write, stale_temporaries, temporary_target
 from gaussedit.scene.gaussians import Gaussians
 
@@ -204,7 +203,7 @@ def test_resume_falls_back_past_damaged_newest_ones_and_sets_them_aside(tmp_path
     folder = tmp_path / "checkpoints"
     (folder / "step-000300.safetensors").write_bytes(b"garbage")
     DAMAGE["flipped data bit"][0](folder / "step-000200.safetensors")
-    with caplog.at_level(logging.WARNING, logger="gaussedit.edit.checkpoint"):
+    with caplog.at_level(logging.WARNING, logger="gaussedit.run.checkpoint"):
         path, data = resume_checkpoint(tmp_path)
     assert path == folder / "step-000100.safetensors" and data.step == 100
     assert data.edited.equal(_data(100).edited)
@@ -276,7 +275,7 @@ def test_rotation_never_deletes_the_checkpoint_just_written(tmp_path):
 
 
 def test_a_failed_write_keeps_every_older_checkpoint(tmp_path, monkeypatch):
-    import gaussedit.edit.checkpoint as ckpt
+    import gaussedit.run.checkpoint as ckpt
 
     for step in (100, 200):
         save_checkpoint(tmp_path, _data(step), keep=2)
@@ -335,7 +334,7 @@ def test_remove_stale_temporaries_only_removes_gaussedit_leftovers(tmp_path, cap
         path.write_bytes(b"x")
     (run / ".report.json.a1b2c3d4.tmp").mkdir()  # a folder with the name: not a file, kept
     (run / ".before.png.a1b2c3d4.tmp").symlink_to(run / "notes.txt")  # a symlink: kept (and its target)
-    with caplog.at_level(logging.INFO, logger="gaussedit.edit.checkpoint"):
+    with caplog.at_level(logging.INFO, logger="gaussedit.run.folder"):
         removed = remove_stale_temporaries(run)
     assert sorted(removed) == sorted(stale)
     assert not any(p.exists() for p in stale) and all(p.exists() for p in kept)
@@ -344,6 +343,6 @@ def test_remove_stale_temporaries_only_removes_gaussedit_leftovers(tmp_path, cap
     assert line.startswith(f"removed 4 stale temporary files of interrupted writes from {run}: ")
     assert "checkpoints/.step-000140.safetensors.k3j_9x2a.tmp" in line
     caplog.clear()
-    with caplog.at_level(logging.INFO, logger="gaussedit.edit.checkpoint"):
+    with caplog.at_level(logging.INFO, logger="gaussedit.run.folder"):
         assert remove_stale_temporaries(run) == [] and remove_stale_temporaries(tmp_path / "missing") == []
     assert not caplog.records  # nothing removed: no log line

@@ -10,7 +10,7 @@ import torch
 from PIL import Image
 
 from gaussedit.edit import EditEngine, run_edit
-from gaussedit.edit.run_folder import OUTPUT_FILES
+from gaussedit.run.folder import OUTPUT_FILES
 from gaussedit.errors import GaussEditError
 from gaussedit.protocols import SCENE_CONTEXT_KEYS
 from gaussedit.registry import Registry, hookimpl

@@ -10,7 +10,7 @@ import torch
 
 from gaussedit.cameras.orbit import orbit_views
 from gaussedit.edit import EditEngine, load_edit_config, run_edit
-from gaussedit.edit.checkpoint import scene_fingerprint
+from gaussedit.scene.fingerprint import scene_fingerprint
 from gaussedit.edit.evaluate import iou
 from gaussedit.edit.roi import parse_roi
 from gaussedit.guidance.mock_vocab import MockTextEncoder

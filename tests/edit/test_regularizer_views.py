@@ -13,7 +13,7 @@ import torch
 from gaussedit.cameras.orbit import orbit_basis
 from gaussedit.config import ComponentRef
 from gaussedit.edit import EditEngine, run_edit
-from gaussedit.edit import checkpoint as ckpt
+from gaussedit.run import checkpoint as ckpt
 from gaussedit.errors import ConfigError
 
 REG_TINY = ["regularizer.model_params.resolution=[24, 24]", "regularizer.model_params.num_points=1024"]

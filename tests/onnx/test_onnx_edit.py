@@ -11,7 +11,7 @@ import torch
 
 from gaussedit.cli.main import main
 from gaussedit.edit import load_edit_config, run_edit
-from gaussedit.edit.checkpoint import scene_fingerprint
+from gaussedit.scene.fingerprint import scene_fingerprint
 from gaussedit.edit.roi import parse_roi
 from gaussedit.io import load_scene
 

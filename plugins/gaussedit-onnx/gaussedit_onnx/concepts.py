@@ -528,7 +528,7 @@ class OnnxConceptSupport:
             ConfigError: ``model`` already has a concept, the embedding width or a K/V shape does not match, the
                 token is already in the vocabulary, or an attention layer cannot be mapped to the UNet graph.
         """
-        from gaussedit_onnx.models import OnnxTextEncoder, OnnxUNet
+        from gaussedit_onnx.networks import OnnxTextEncoder, OnnxUNet
 
         if model.concept is not None:
             raise ConfigError(
@@ -659,7 +659,7 @@ class OnnxConceptSupport:
                 vocabulary; a twin that disagrees with onnxruntime (:class:`~gaussedit_onnx.twin.TwinMismatchError`).
         """
         from gaussedit_onnx.batching import padded, run_in_batches
-        from gaussedit_onnx.models import OnnxTextEncoder, OnnxUNet
+        from gaussedit_onnx.networks import OnnxTextEncoder, OnnxUNet
 
         if rows != 1:
             raise ConfigError(f"rows is {rows}; sd-onnx learns one embedding row per concept token (rows = 1)")

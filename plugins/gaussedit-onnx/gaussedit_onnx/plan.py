@@ -254,7 +254,7 @@ def unet_dims(unet_path: Path, latent_hw: tuple[int, int], rows: int) -> tuple[t
 def unet_row_estimate(unet_path: Path):
     """``key -> bytes``: the resident activations of one call's row (one sample's frames for MVDream) from the
     UNet graph's shapes, for :class:`~gaussedit_onnx.batching.RowBudget`'s ``estimate``. Keys are ``(C, h, w)``
-    or ``((C, h, w), frames)``, as :class:`~gaussedit_onnx.models.OnnxUNet` makes them."""
+    or ``((C, h, w), frames)``, as :class:`~gaussedit_onnx.networks.OnnxUNet` makes them."""
 
     def estimate(key) -> int:
         shape, rows = (key[0], int(key[1])) if len(key) == 2 and isinstance(key[0], tuple) else (key, 1)

@@ -21,7 +21,7 @@ newest ``keep`` deleted (never the file just written), so there is always a comp
 
 Crash safety of a run folder (``--resume``, ``--force``):
 
-* :func:`remove_stale_temporaries` deletes the temporary files a killed write left behind (``.edited.ply.*.tmp``,
+* :func:`gaussedit.run.folder.remove_stale_temporaries` deletes the temporary files a killed write left behind (``.edited.ply.*.tmp``,
   ``checkpoints/.step-000140.safetensors.*.tmp``); only those of gaussedit's own outputs.
 * :func:`resume_checkpoint` picks the checkpoint to continue from. Given a folder it takes the newest one that
   loads and passes every check (:class:`DamagedCheckpoint`), sets each damaged newer one aside as
@@ -34,7 +34,6 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -45,16 +44,20 @@ from torch import Tensor
 
 from gaussedit.errors import GaussEditError
 from gaussedit.io.atomic import atomic_write
+from gaussedit.run.folder import (
+    CHECKPOINT_NAME,
+    DAMAGED_SUFFIX,
+    checkpoint_dir,
+    checkpoint_name,
+    list_checkpoints,
+    short_path,
+)
 from gaussedit.scene.gaussians import TENSOR_FIELDS, Gaussians
 
 logger = logging.getLogger(__name__)
 
 FORMAT_VERSION = "1"
-CHECKPOINT_DIR = "checkpoints"
-DAMAGED_SUFFIX = ".damaged"
-_NAME_RE = re.compile(r"^step-(\d{6,})\.safetensors$")
 _DIGEST_KEY = "gaussedit_sha256"
-_MESH_SUFFIXES = ("glb", "obj", "ply", "mtl", "png")  # edited_mesh.<format>, and an OBJ's material and texture
 
 
 class CheckpointError(GaussEditError):
@@ -91,27 +94,6 @@ class CheckpointData:
     optimizer: dict[str, dict[str, Tensor]] = field(default_factory=dict)
     buffers: dict[str, Tensor] = field(default_factory=dict)
     state: dict[str, Any] = field(default_factory=dict)
-
-
-def checkpoint_name(step: int) -> str:
-    return f"step-{step:06d}.safetensors"
-
-
-def checkpoint_dir(run_dir: Path) -> Path:
-    return Path(run_dir) / CHECKPOINT_DIR
-
-
-def scene_fingerprint(gaussians: Gaussians) -> str:
-    """SHA-256 over the raw bytes of every tensor and extra of a scene (identifies the input of a run)."""
-    digest = hashlib.sha256()
-    digest.update(f"{len(gaussians)}:{gaussians.sh_degree}:{gaussians.dtype}".encode())
-    for name, t in gaussians.tensors():
-        digest.update(name.encode())
-        digest.update(t.detach().cpu().contiguous().numpy().tobytes())
-    for key in sorted(gaussians.extras):
-        digest.update(key.encode())
-        digest.update(np.ascontiguousarray(gaussians.extras[key]).tobytes())
-    return digest.hexdigest()
 
 
 def _tensor(array: np.ndarray) -> Tensor:
@@ -168,16 +150,6 @@ def _digest(arrays: dict[str, np.ndarray], state: str) -> str:
     return digest.hexdigest()
 
 
-def list_checkpoints(run_dir: Path) -> list[Path]:
-    """Checkpoint files of a run, oldest first. ``run_dir`` may be the run folder or its ``checkpoints/``."""
-    run_dir = Path(run_dir)
-    folder = run_dir if run_dir.name == CHECKPOINT_DIR else checkpoint_dir(run_dir)
-    if not folder.is_dir():
-        return []
-    found = [(int(m.group(1)), p) for p in folder.iterdir() if (m := _NAME_RE.match(p.name))]
-    return [p for _, p in sorted(found)]
-
-
 def latest_checkpoint(run_dir: Path) -> Path:
     """The newest checkpoint of a run folder (or a checkpoint file given directly).
 
@@ -232,7 +204,7 @@ def load_checkpoint(path: Path, *, device: torch.device | str = "cpu") -> Checkp
         raise DamagedCheckpoint(path, f"wrong metadata (state is not JSON: {exc})") from None
     if not isinstance(state, dict) or not isinstance(state.get("step"), int) or state["step"] < 0:
         raise DamagedCheckpoint(path, "wrong metadata (state has no step)")
-    named = _NAME_RE.match(path.name)
+    named = CHECKPOINT_NAME.match(path.name)
     if named and int(named.group(1)) != state["step"]:
         raise DamagedCheckpoint(path, f"wrong metadata (state step {state['step']} in a file named {path.name})")
     missing = [f"gaussians/{name}" for name in TENSOR_FIELDS if f"gaussians/{name}" not in arrays]
@@ -279,13 +251,6 @@ def _check_arrays(path: Path, arrays: dict[str, np.ndarray]) -> None:
         checked = key.startswith(("gaussians/", "adam/", "buffers/")) and value.dtype.kind in "fc"
         if checked and not np.isfinite(value).all():
             raise DamagedCheckpoint(path, f"non-finite values in {key}")
-
-
-def _short(path: Path, run_dir: Path) -> str:
-    try:
-        return str(path.relative_to(run_dir))
-    except ValueError:
-        return str(path)
 
 
 def resume_checkpoint(resume: str | Path, *, device: torch.device | str = "cpu") -> tuple[Path, CheckpointData]:
@@ -348,30 +313,3 @@ def _set_aside(path: Path) -> Path | None:
     return target
 
 
-def _is_run_output(name: str) -> bool:
-    """Whether gaussedit writes a file of this name into a run folder (the engine's outputs, the mesh export with an
-    OBJ's sidecars, and ``gaussedit demo``'s ``input.ply``)."""
-    from gaussedit.edit.run_folder import OUTPUT_FILES
-    from gaussedit.edit.export import MESH_FILE
-
-    stem, _, suffix = name.partition(".")
-    return name in OUTPUT_FILES or name == "input.ply" or (stem == MESH_FILE and suffix in _MESH_SUFFIXES)
-
-
-def remove_stale_temporaries(run_dir: str | Path) -> list[Path]:
-    """Delete the temporary files that killed writes left in a run folder and its ``checkpoints/``.
-
-    Only :func:`gaussedit.io.atomic.atomic_write` temporaries of gaussedit's own outputs go (``edited.ply``, the
-    previews, ``report.json``, the demo's ``input.ply``, ``edited_mesh.*``, ``checkpoints/step-*.safetensors``);
-    every other file stays. Logs one line with the count when there were any. Returns the removed paths.
-    """
-    from gaussedit.io.atomic import remove_stale_temporaries as remove
-
-    run_dir = Path(run_dir)
-    removed = remove(run_dir, _is_run_output) + remove(checkpoint_dir(run_dir), lambda n: bool(_NAME_RE.match(n)))
-    if removed:
-        logger.info(
-            "removed %d stale temporary file%s of interrupted writes from %s: %s", len(removed),
-            "" if len(removed) == 1 else "s", run_dir, ", ".join(_short(p, run_dir) for p in removed),
-        )  # fmt: skip
-    return removed
