@@ -170,7 +170,7 @@ MUTANTS = (
              "    t_hi = max(min(int(hi * num_train_timesteps + 0.5) + 1, last), t_lo)\n"),),
            (FORMULAS,)),
     Mutant("lr-scales-rotations-swapped", "the log-scales get the rotations' learning rate and back",
-           "gaussedit/edit/engine.py",
+           "gaussedit/edit/config.py",
            (('    "log_scales": "scales",\n    "quats": "rotations",\n', '    "log_scales": "rotations",\n    "quats": "scales",\n'),),
            (FORMULAS,)),
     Mutant("batch-fingerprint-ignores-threads", "a batch job's fingerprint leaves out its thread count",
@@ -295,7 +295,7 @@ def main(argv: list[str] | None = None) -> int:
         check_imports(copy, env)
         all_tests = tuple(dict.fromkeys(t for m in chosen for t in m.tests))
         print(f"# baseline: the unmutated copy runs {len(all_tests)} test files", flush=True)
-        code, seconds, failed = run_tests(copy, env, all_tests, args.workers, args.timeout)
+        code, seconds, failed = run_tests(copy, env, all_tests, args.workers, 3 * args.timeout)  # every file at once
         if code != 0:
             print("\n".join(failed))
             raise SystemExit(f"mutants: the unmutated copy does not pass ({code}); fix that first")
