@@ -83,7 +83,7 @@ def build_paper_engine(iterations: int, path: str, renderer: str = "cpu"):
         f"edit.batch_size={PAPER_BATCH}", "edit.log_every=0", "edit.p_local=0.5", f"renderer.name={renderer}",
     ]  # fmt: skip
     if PAPER_SCENE.is_file():
-        from gaussedit.edit.up_axis import prepare_edit_scene
+        from gaussedit.edit.scene_setup import prepare_edit_scene
 
         prepared = prepare_edit_scene(PAPER_SCENE, "mock", overrides)  # the up axis gaussedit edit would use
         gaussians, roi, label = prepared.gaussians, PAPER_ROI, f"{PAPER_SCENE.name} (shared)"
@@ -111,7 +111,8 @@ def time_engine(engine, warmup: int, iterations: int) -> tuple[float, dict[str, 
 def time_bare_loop(engine, warmup: int, iterations: int) -> float:
     """The same work as the engine's loop (same draws, cameras, renders, SDS calls and Adam groups) written as a
     bare loop without the engine's bookkeeping, on a fresh engine's pieces."""
-    from gaussedit.edit.schedule import iteration_generator, plan_step
+    from gaussedit.edit.schedule import plan_step
+    from gaussedit.run.streams import iteration_generator
 
     opt = engine.optimizer
     t0 = 0.0

@@ -60,15 +60,15 @@ MUTANTS = (
     # ---- issue 16: caught from the start
     Mutant("bwd-sign", "rasterizer backward: sign of d alpha / d sigma flipped", BACKWARD,
            (("    return m * v_al, v_al\n", "    return -m * v_al, v_al\n"),), (CPU_VS_TORCH,)),
-    Mutant("obb-transposed", "oriented box: rotation transposed in contains()", "gaussedit/edit/roi.py",
+    Mutant("obb-transposed", "oriented box: rotation transposed in contains()", "gaussedit/scene/roi.py",
            (("local = (p - self._center.to(p.device)) @ self._rotation.to(p.device)",
              "local = (p - self._center.to(p.device)) @ self._rotation.T.to(p.device)"),),
-           ("tests/edit/test_roi.py",)),
+           ("tests/scene/test_roi.py",)),
     Mutant("fps-first-k", "farthest point sampling returns the first k points", "gaussedit/edit/initialize.py",
            (("idx = fpsample.bucket_fps_kdline_sampling(pc, int(k), h=bucket_height(n), start_idx=int(start_index))",
              "idx = np.arange(int(k))"),),
            ("tests/edit/test_initialize.py",)),
-    Mutant("seed-per-process", "iteration seeds depend on the process (str hash)", "gaussedit/edit/schedule.py",
+    Mutant("seed-per-process", "iteration seeds depend on the process (str hash)", "gaussedit/run/streams.py",
            (("np.random.SeedSequence([seed & 0xFFFFFFFFFFFFFFFF, *keys])",
              'np.random.SeedSequence([seed & 0xFFFFFFFFFFFFFFFF, *keys, hash("gaussedit") & 0xFFFF])'),),
            ("tests/e2e/test_resume.py",)),
@@ -170,7 +170,7 @@ MUTANTS = (
              "    t_hi = max(min(int(hi * num_train_timesteps + 0.5) + 1, last), t_lo)\n"),),
            (FORMULAS,)),
     Mutant("lr-scales-rotations-swapped", "the log-scales get the rotations' learning rate and back",
-           "gaussedit/edit/config.py",
+           "gaussedit/run/optim.py",
            (('    "log_scales": "scales",\n    "quats": "rotations",\n', '    "log_scales": "rotations",\n    "quats": "scales",\n'),),
            (FORMULAS,)),
     Mutant("batch-fingerprint-ignores-threads", "a batch job's fingerprint leaves out its thread count",
@@ -188,6 +188,12 @@ MUTANTS = (
     Mutant("up-axis-top-slab", "the up-axis estimate weighs the top slab of each direction instead of the bottom",
            "gaussedit/scene/up_axis.py",
            (("        height = sign * x[:, a]\n", "        height = -sign * x[:, a]\n"),), ("tests/scene/test_up_axis.py",)),
+    # ---- issue 21: the layers contract
+    Mutant("scene-imports-the-engine", "the scene layer reaches up into the engine (an upward import and a cycle)",
+           "gaussedit/scene/roi.py",
+           (("from gaussedit.errors import ConfigError\n",
+             "from gaussedit.errors import ConfigError\nfrom gaussedit.edit import engine as _engine  # noqa: F401\n"),),
+           ("tests/core/test_import_layers.py",)),
 )
 
 

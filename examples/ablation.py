@@ -85,7 +85,7 @@ def main() -> None:
     if not scene_file.is_file():
         save_scene(demo.gaussians, scene_file)
     original = load_scene(scene_file)
-    from gaussedit.edit.roi import parse_roi
+    from gaussedit.scene.roi import parse_roi
 
     roi = parse_roi(demo.roi_spec)
     table = []

@@ -25,7 +25,7 @@ import torch
 
 from gaussedit.cameras.orbit import orbit_views
 from gaussedit.edit import EditEngine, load_edit_config
-from gaussedit.edit.evaluate import iou
+from gaussedit.edit.heldout_figures import iou
 from gaussedit.scene.procedural import cube_on_ground
 
 

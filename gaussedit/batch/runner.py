@@ -417,9 +417,9 @@ def _resumable(run_dir: Path, label: str) -> bool:
 def _image_prompt(spec: JobSpec) -> list[str]:
     """Overrides using the concept learned from the job's image (cached in ``DIR/concepts/``)."""
     from gaussedit.batch.jobs import toml_value
-    from gaussedit.cli.cmd_concept import primary_model
     from gaussedit.concepts.cache import learn_cached
     from gaussedit.concepts.learn import LearnConfig
+    from gaussedit.edit.concept_setup import primary_model
 
     model = primary_model(spec.pipeline, list(spec.overrides))
     path = learn_cached(

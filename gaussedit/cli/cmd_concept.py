@@ -12,6 +12,7 @@ import logging
 from pathlib import Path
 
 from gaussedit.cli.args import finite_float
+from gaussedit.edit.concept_setup import primary_model
 from gaussedit.errors import GaussEditError
 
 logger = logging.getLogger(__name__)
@@ -57,26 +58,6 @@ def learn_config_from_args(args: argparse.Namespace):
         token=args.token, steps=args.steps, batch_size=args.batch_size, lr=args.lr, kv_lr=args.kv_lr,
         train_kv=not args.no_kv, prior_weight=args.prior_weight, seed=args.seed,
     )  # fmt: skip
-
-
-def primary_model(pipeline: str, overrides: list[str]):
-    """The primary guidance's diffusion model of a pipeline (built like the engine builds it)."""
-    from gaussedit.config import load_pipeline_mapping
-    from gaussedit.edit.config import edit_config_from_mapping
-    from gaussedit.registry import BuildContext, Registry
-
-    data, label = load_pipeline_mapping(pipeline, overrides)
-    data.setdefault("prompt", {}).setdefault("object", "concept")  # learning needs no edit prompt
-    config = edit_config_from_mapping(data, label)
-    params = dict(config.guidance.params)
-    if "model" not in params:
-        raise GaussEditError(f"{label}: the [guidance] section names no model; concepts are learned by a model")
-    registry = Registry()
-    import torch
-
-    context = BuildContext(registry=registry, device=torch.device(config.device))
-    return registry.create("model", params["model"], dict(params.get("model_params", {})), context,
-                           where="guidance.model_params")  # fmt: skip
 
 
 def run_learn_command(args: argparse.Namespace) -> int:

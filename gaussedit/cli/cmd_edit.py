@@ -105,7 +105,7 @@ def _interrupted(command: str, exc: BaseException) -> int:
 
 def run_edit_command(args: argparse.Namespace) -> int:
     from gaussedit.edit import EditInterrupted, load_edit_config, run_edit
-    from gaussedit.edit.up_axis import prepare_edit_scene
+    from gaussedit.edit.scene_setup import prepare_edit_scene
 
     quiet = bool(getattr(args, "quiet", False))
     if args.resume:
@@ -193,9 +193,9 @@ def _check_plan(config, gaussians) -> None:
 
 def _image_prompt(args: argparse.Namespace, quiet: bool) -> list[str]:
     """``--set`` overrides that use the concept learned (or cached) from ``--image`` for ``--category``."""
-    from gaussedit.cli.cmd_concept import primary_model
     from gaussedit.concepts.cache import learn_cached
     from gaussedit.concepts.learn import LearnConfig
+    from gaussedit.edit.concept_setup import primary_model
 
     if not (args.image and args.category):
         raise GaussEditError("--image and --category go together: pass both (e.g. --image ref.png --category horse)")
@@ -247,8 +247,8 @@ def demo_config(iterations: int, seed: int, prompt: str, roi: str):
 
 def run_demo_command(args: argparse.Namespace) -> int:
     from gaussedit.edit import EditEngine, EditInterrupted, check_out_dir
-    from gaussedit.run.folder import clean_out_dir
     from gaussedit.io import save_scene
+    from gaussedit.run.folder import clean_out_dir
     from gaussedit.scene.procedural import cube_on_ground
 
     t0 = time.perf_counter()

@@ -1,7 +1,7 @@
 """``gaussedit export-mesh SCENE --roi SPEC OUT``: the Gaussians inside an ROI as a vertex-coloured mesh.
 
-Loads the scene, keeps the Gaussians whose centres are inside the ROI (:func:`gaussedit.edit.roi.parse_roi`,
-:func:`~gaussedit.edit.roi.split_scene`), extracts a closed surface with :func:`gaussedit.mesh.extract.extract_mesh`
+Loads the scene, keeps the Gaussians whose centres are inside the ROI (:func:`gaussedit.scene.roi.parse_roi`,
+:func:`~gaussedit.scene.roi.split_scene`), extracts a closed surface with :func:`gaussedit.mesh.extract.extract_mesh`
 and writes it atomically as ``.glb``, ``.obj`` or ``.ply`` (by suffix). Every user error (bad ROI, empty ROI, no
 surface, an existing OUT without ``--force``, an unsupported suffix) is one line on stderr with exit code 2, and
 nothing is written; the input is never modified.
@@ -50,7 +50,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gaussedit.edit.roi import parse_roi, split_scene
+    from gaussedit.scene.roi import parse_roi, split_scene
     from gaussedit.io import load_scene
     from gaussedit.mesh.extract import MESH_SUFFIXES, check_mesh_args, extract_mesh, save_mesh
 

@@ -35,7 +35,7 @@ from gaussedit.edit.config import (
 from gaussedit.edit.engine import EditEngine, EditInterrupted, EditResult, check_out_dir, run_edit
 from gaussedit.edit.initialize import EditInit, InitConfig, initialize_edit
 from gaussedit.edit.prompting import EditPrompts, build_prompts
-from gaussedit.edit.roi import (
+from gaussedit.scene.roi import (
     ROI,
     AxisAlignedBox,
     OrientedBox,

@@ -15,9 +15,9 @@ from typing import Any
 
 import torch
 
-from gaussedit.edit.schedule import STREAM_ADAPT, make_generator
 from gaussedit.guidance.sds import images_to_model_input
 from gaussedit.protocols import SceneAdaptiveCodec
+from gaussedit.run.streams import STREAM_ADAPT, make_generator
 
 logger = logging.getLogger(__name__)
 

@@ -44,6 +44,7 @@ from gaussedit.errors import ConfigError
 from gaussedit.registry.hooks_config import check_hooks_section
 from gaussedit.render.budget import check_image_size
 from gaussedit.render.errors import RenderInputError
+from gaussedit.run.optim import LearningRates
 
 MAX_LEARNING_RATE = 1e3
 """Largest learning rate accepted (Adam steps are about lr in size; far beyond it float32 parameters overflow)."""
@@ -53,40 +54,6 @@ COMPONENT_KEYS = ("renderer", "guidance", "regularizer", "view_sampler", "regula
 
 # Nested tables reject unknown keys even where the strict key check cannot see them (inside ``X | None``).
 _FORBID_EXTRA = {"extra": "forbid"}
-
-
-@dataclass
-class LearningRates:
-    """Adam learning rates per Gaussian attribute of G_e (the paper's values by default).
-
-    Attributes:
-        means: centres.
-        scales: log-scales.
-        rotations: wxyz quaternions.
-        opacity: opacity logits.
-        sh_dc: degree-0 SH coefficients.
-        sh_rest: higher-order SH coefficients (3DGS uses sh_dc / 20).
-    """
-
-    __pydantic_config__ = _FORBID_EXTRA
-
-    means: float = 1e-3
-    scales: float = 5e-3
-    rotations: float = 1e-3
-    opacity: float = 5e-2
-    sh_dc: float = 5e-2
-    sh_rest: float = 2.5e-3
-
-
-LR_KEYS = {
-    "means": "means",
-    "log_scales": "scales",
-    "quats": "rotations",
-    "opacity_logits": "opacity",
-    "sh_dc": "sh_dc",
-    "sh_rest": "sh_rest",
-}
-"""Gaussian field -> its learning-rate key in ``[edit.lr]``."""
 
 
 @dataclass
@@ -199,7 +166,7 @@ class PreviewConfig:
 
 @dataclass
 class SceneConfig:
-    """What the command line found out about the input scene (``gaussedit edit``; :mod:`gaussedit.edit.up_axis`).
+    """What the command line found out about the input scene (``gaussedit edit``; :mod:`gaussedit.edit.scene_setup`).
 
     Attributes:
         cameras: the cameras file or folder that came with the scene (a 3DGS training output's ``cameras.json``,

@@ -42,33 +42,35 @@ from torch import Tensor
 from gaussedit.cameras.camera import Cameras
 from gaussedit.config import config_to_dict
 from gaussedit.devices import check_device
-from gaussedit.run import checkpoint as ckpt
-from gaussedit.run import folder as run_folder
-from gaussedit.scene.fingerprint import scene_fingerprint
 from gaussedit.edit.adapt import adapt_codecs
-from gaussedit.edit.concepts import apply_concept, build_concept, check_resume_concept, concept_summary
-from gaussedit.edit.config import LR_KEYS, EditPipelineConfig, edit_config_from_dict, load_edit_config
+from gaussedit.edit.concept_setup import apply_concept, build_concept, check_resume_concept, concept_summary
+from gaussedit.edit.config import EditPipelineConfig, edit_config_from_dict, load_edit_config
 from gaussedit.edit.densify import DensifyStats, densify_and_prune, is_densify_step, remap_adam_state
 from gaussedit.edit.export import prepare_mesh, write_mesh
 from gaussedit.edit.failures import stop_run
 from gaussedit.edit.initialize import initialize_edit
-from gaussedit.edit.numerics import NumericalGuard
 from gaussedit.edit.preview import log_up_axis, output_names, preview_cameras, up_axis_report, write_turntable
-from gaussedit.edit.progress import LoopProgress
 from gaussedit.edit.prompting import build_prompts
 from gaussedit.edit.rendering import StepRenderer, scene_context, wants_scene_renders
-from gaussedit.edit.resolution import mismatch_warning, resolution_from_pipeline, with_render_resolution
 from gaussedit.edit.report import REPORT_VERSION, software_versions, write_json
-from gaussedit.edit.roi import ROI, parse_roi, roi_from_mapping, split_scene
-from gaussedit.run.folder import AFTER_FILE, BEFORE_FILE, REPORT_FILE, SCENE_FILE, check_out_dir, clean_out_dir
-from gaussedit.edit.schedule import STREAM_INIT, iteration_generator, make_generator, plan_step
+from gaussedit.edit.resolution import mismatch_warning, resolution_from_pipeline, with_render_resolution
+from gaussedit.edit.schedule import plan_step
 from gaussedit.edit.views import check_view_setup, sampler_up_axis, step_views
 from gaussedit.errors import ConfigError, GaussEditError, PluginError
 from gaussedit.memory import available_memory, gib, process_peak_rss
 from gaussedit.refine.stage import RefineStage
 from gaussedit.registry import BuildContext, Registry
 from gaussedit.registry.hooks_config import hook_settings, run_hook_manager
+from gaussedit.run import checkpoint as ckpt
+from gaussedit.run import folder as run_folder
+from gaussedit.run.folder import AFTER_FILE, BEFORE_FILE, REPORT_FILE, SCENE_FILE, check_out_dir, clean_out_dir
+from gaussedit.run.numerics import NumericalGuard
+from gaussedit.run.optim import LR_KEYS, adam_state, load_adam_state, named_adam
+from gaussedit.run.progress import LoopProgress
+from gaussedit.run.streams import STREAM_INIT, iteration_generator, make_generator
+from gaussedit.scene.fingerprint import scene_fingerprint
 from gaussedit.scene.gaussians import TENSOR_FIELDS, Gaussians
+from gaussedit.scene.roi import ROI, parse_roi, roi_from_mapping, split_scene
 
 logger = logging.getLogger(__name__)
 
@@ -315,12 +317,8 @@ class EditEngine:
     def _make_optimizer(self) -> torch.optim.Adam:
         """Adam with one parameter group per attribute of G_e (an empty SH block gets no group)."""
         lr = self.config.edit.lr
-        groups = [
-            {"params": [self.params[name]], "lr": float(getattr(lr, LR_KEYS[name])), "name": name}
-            for name in TENSOR_FIELDS
-            if self.params[name].numel() > 0 or name != "sh_rest"
-        ]
-        return torch.optim.Adam(groups, lr=0.0, eps=1e-15)
+        names = [name for name in TENSOR_FIELDS if self.params[name].numel() > 0 or name != "sh_rest"]
+        return named_adam(self.params, {name: getattr(lr, LR_KEYS[name]) for name in names})
 
     def edited(self) -> Gaussians:
         """G_e as it is now (detached copy)."""
@@ -483,11 +481,7 @@ class EditEngine:
 
     def checkpoint_data(self) -> ckpt.CheckpointData:
         """The current state as a :class:`~gaussedit.run.checkpoint.CheckpointData`."""
-        optimizer: dict[str, dict[str, Tensor]] = {}
-        for group in self.optimizer.param_groups:
-            state = self.optimizer.state.get(group["params"][0])
-            if state:
-                optimizer[group["name"]] = {k: v.detach().clone() for k, v in state.items() if isinstance(v, Tensor)}
+        optimizer = adam_state(self.optimizer)
         buffers = {}
         if self.config.edit.densify.enabled:
             buffers = {"densify_grad_sum": self.densify_stats.grad_sum, "densify_count": self.densify_stats.count}
@@ -542,12 +536,7 @@ class EditEngine:
             )  # fmt: skip
         self._set_params(data.edited)
         self.optimizer = self._make_optimizer()
-        state_dict = self.optimizer.state_dict()
-        restored = {}
-        for index, group in enumerate(self.optimizer.param_groups):
-            if group["name"] in data.optimizer:
-                restored[index] = dict(data.optimizer[group["name"]])
-        self.optimizer.load_state_dict({"state": restored, "param_groups": state_dict["param_groups"]})
+        load_adam_state(self.optimizer, data.optimizer)
         self.densify_stats = DensifyStats.zeros(self.n_edit, device=self.device)
         if "densify_grad_sum" in data.buffers:
             self.densify_stats = DensifyStats(data.buffers["densify_grad_sum"], data.buffers["densify_count"])
@@ -654,7 +643,7 @@ class EditEngine:
         return torch.cat([o[0][..., :3] for o in outs]).cpu(), torch.cat([o[1] for o in outs]).cpu()
 
     def _evaluate(self) -> dict[str, Any]:
-        from gaussedit.edit.evaluate import edit_metrics, janus_figures
+        from gaussedit.edit.heldout_figures import edit_metrics, janus_figures
 
         ev = self.config.evaluation
         return (janus_figures(self) if ev.janus_marker else {}) | (edit_metrics(self) if ev.metrics else {})

@@ -1,6 +1,6 @@
 """GaussEdit's initialization of the edited Gaussians (issue #4 part 2).
 
-Given a scene split by an ROI into G_in (inside) and G_n (outside) (:func:`gaussedit.edit.roi.split_scene`):
+Given a scene split by an ROI into G_in (inside) and G_n (outside) (:func:`gaussedit.scene.roi.split_scene`):
 
 1. **Farthest point sampling** of the centres of G_in down to ``num_points`` (default 50,000; all of them when
    G_in has fewer), with fpsample's QuickFPS (``bucket_fps_kdline_sampling``): 50k out of 500k takes about a
@@ -32,7 +32,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from gaussedit.edit.roi import ROI, RoiSplit
+from gaussedit.scene.roi import ROI, RoiSplit
 from gaussedit.errors import ConfigError
 from gaussedit.scene.gaussians import LOGIT_0_1, Gaussians, identity_quats, rgb_to_sh_dc
 from gaussedit.scene.stats import quantile_box

@@ -150,9 +150,9 @@ def roi_orbit(roi: Any) -> tuple[Tensor, float]:
     its centre, and :data:`ROI_RADIUS_FACTOR` x its radius scale.
 
     Raises:
-        ConfigError: an invalid ROI (:func:`gaussedit.edit.roi.roi_from_mapping`).
+        ConfigError: an invalid ROI (:func:`gaussedit.scene.roi.roi_from_mapping`).
     """
-    from gaussedit.edit.roi import roi_from_mapping
+    from gaussedit.scene.roi import roi_from_mapping
 
     region = roi_from_mapping(roi)
     return region.center.to(torch.float64), ROI_RADIUS_FACTOR * float(region.radius_scale)

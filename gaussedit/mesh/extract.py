@@ -69,7 +69,7 @@ from gaussedit.mesh import MeshError
 from gaussedit.scene.gaussians import SH_C0, Gaussians
 
 if TYPE_CHECKING:
-    from gaussedit.edit.roi import ROI
+    from gaussedit.scene.roi import ROI
 
 logger = logging.getLogger(__name__)
 
@@ -303,7 +303,7 @@ def _select(gaussians: Gaussians, roi: ROI | str | None, min_opacity: float) -> 
         raise MeshError("the scene has no Gaussians, so there is no surface to extract; load a non-empty scene")
     selected = gaussians
     if roi is not None:
-        from gaussedit.edit.roi import parse_roi
+        from gaussedit.scene.roi import parse_roi
 
         region = parse_roi(roi) if isinstance(roi, str) else roi
         mask = region.contains(gaussians.means.detach())
@@ -430,7 +430,7 @@ def extract_mesh(
 
     Args:
         gaussians: the scene (any device; not modified).
-        roi: only Gaussians whose centre is inside this ROI (an :class:`~gaussedit.edit.roi.ROI` or a spec string
+        roi: only Gaussians whose centre is inside this ROI (an :class:`~gaussedit.scene.roi.ROI` or a spec string
             such as ``"box:-1,-1,0,1,1,2"``) are meshed; None: all of them.
         resolution: grid points along the longest side of the padded bounding box, in [8, 512].
         level: absolute iso level of the opacity density; None: 0.5 x the median density at the Gaussians'

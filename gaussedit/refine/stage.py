@@ -35,13 +35,13 @@ import torch
 from torch import Tensor
 
 from gaussedit.cameras.camera import Cameras
-from gaussedit.run import checkpoint as ckpt
-from gaussedit.edit.numerics import NumericalGuard, describe_component
-from gaussedit.edit.config import LR_KEYS
-from gaussedit.edit.progress import LoopProgress
-from gaussedit.edit.schedule import make_generator
 from gaussedit.errors import ConfigError
 from gaussedit.refine.losses import l1_distance, reconstruction_loss
+from gaussedit.run import checkpoint as ckpt
+from gaussedit.run.numerics import NumericalGuard, describe_component
+from gaussedit.run.optim import LR_KEYS, adam_state, load_adam_state, named_adam
+from gaussedit.run.progress import LoopProgress
+from gaussedit.run.streams import make_generator
 
 if TYPE_CHECKING:
     from gaussedit.edit.engine import EditEngine
@@ -117,10 +117,7 @@ class RefineStage:
         engine = self.engine
         lr = self.config.lr
         self.attributes = [a for a in self.config.attributes if engine.params[a].numel() > 0]
-        groups = [
-            {"params": [engine.params[a]], "lr": float(getattr(lr, LR_KEYS[a])), "name": a} for a in self.attributes
-        ]
-        self.optimizer = torch.optim.Adam(groups, lr=0.0, eps=1e-15)
+        self.optimizer = named_adam(engine.params, {a: getattr(lr, LR_KEYS[a]) for a in self.attributes})
 
     def _setup_mesh(self, resume: ckpt.CheckpointData | None) -> None:
         from gaussedit.mesh.extract import extract_mesh
@@ -147,7 +144,7 @@ class RefineStage:
             size = self.config.texture_size
             colors = self.vertex_colors.mean(dim=0).expand(size, size, 3).contiguous()
         self.color = colors.clone().requires_grad_(True)
-        self.optimizer = torch.optim.Adam([{"params": [self.color], "lr": self.config.mesh_lr, "name": "color"}])
+        self.optimizer = named_adam({"color": self.color}, {"color": self.config.mesh_lr}, eps=1e-8)  # torch's ε
         self._fragments: dict[int, Any] = {}
 
     # ------------------------------------------------------------------ rendering
@@ -311,13 +308,7 @@ class RefineStage:
     # ------------------------------------------------------------------ checkpoints
     def checkpoint_data(self) -> ckpt.CheckpointData:
         engine = self.engine
-        optimizer = {}
-        for group in self.optimizer.param_groups:
-            state = self.optimizer.state.get(group["params"][0])
-            if state:
-                optimizer[_PREFIX + group["name"]] = {
-                    k: v.detach().clone() for k, v in state.items() if isinstance(v, Tensor)
-                }
+        optimizer = adam_state(self.optimizer, _PREFIX)
         buffers = {_PREFIX + "targets": self.targets.detach().clone()}
         if self.heldout_targets is not None:
             buffers[_PREFIX + "heldout_targets"] = self.heldout_targets.detach().clone()
@@ -349,12 +340,7 @@ class RefineStage:
         if self.config.route == "mesh":
             with torch.no_grad():
                 self.color.copy_(data.buffers[_PREFIX + "color"])
-        restored = {}
-        for index, group in enumerate(self.optimizer.param_groups):
-            saved = data.optimizer.get(_PREFIX + group["name"])
-            if saved:
-                restored[index] = dict(saved)
-        self.optimizer.load_state_dict({"state": restored, "param_groups": self.optimizer.state_dict()["param_groups"]})
+        load_adam_state(self.optimizer, data.optimizer, _PREFIX)
         logger.info("resuming refinement at step %d of %d", self.step, self.config.iterations)
 
 

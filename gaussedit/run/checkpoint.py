@@ -50,7 +50,6 @@ from gaussedit.run.folder import (
     checkpoint_dir,
     checkpoint_name,
     list_checkpoints,
-    short_path,
 )
 from gaussedit.scene.gaussians import TENSOR_FIELDS, Gaussians
 

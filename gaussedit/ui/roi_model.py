@@ -2,7 +2,7 @@
 
 The editor's gizmo and number fields edit a :class:`RoiModel`; its :meth:`RoiModel.spec` is the short spec
 string shown to copy into ``gaussedit edit --roi`` (``box:`` when the box is not rotated, ``obb:`` when it is,
-``sphere:``), and :meth:`RoiModel.to_roi` is that very string parsed back with :func:`gaussedit.edit.roi.parse_roi`,
+``sphere:``), and :meth:`RoiModel.to_roi` is that very string parsed back with :func:`gaussedit.scene.roi.parse_roi`,
 so the live count of Gaussians inside is the count the command line will see.
 """
 
@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from gaussedit.edit.roi import ROI, AxisAlignedBox, OrientedBox, Sphere, format_roi_spec, parse_roi
+from gaussedit.scene.roi import ROI, AxisAlignedBox, OrientedBox, Sphere, format_roi_spec, parse_roi
 from gaussedit.errors import ConfigError
 from gaussedit.scene.gaussians import Gaussians
 

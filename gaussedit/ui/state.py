@@ -157,7 +157,7 @@ class UiSession:
             GaussEditError: a missing or malformed scene, a missing ``--allow`` folder, a bad ``--roi``.
         """
         from gaussedit.config.pipeline import builtin_pipelines
-        from gaussedit.edit.roi import parse_roi
+        from gaussedit.scene.roi import parse_roi
         from gaussedit.io import load_scene, save_scene
 
         workspace = Path(config.workspace).expanduser()
@@ -265,7 +265,7 @@ class UiSession:
         Raises:
             GaussEditError: a run is still going, or the form is invalid (see :meth:`job`).
         """
-        from gaussedit.edit.roi import parse_roi, split_scene
+        from gaussedit.scene.roi import parse_roi, split_scene
 
         with self._lock:
             if self._view is not None and self._view.run.running:

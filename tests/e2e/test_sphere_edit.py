@@ -21,10 +21,10 @@ import torch
 
 from gaussedit.cameras.orbit import orbit_views
 from gaussedit.cli.main import main
-from gaussedit.edit.evaluate import iou, mean_object_colour, sphere_silhouette
+from gaussedit.edit.heldout_figures import iou, mean_object_colour, sphere_silhouette
 from gaussedit.scene.fingerprint import scene_fingerprint
 from gaussedit.edit import load_edit_config
-from gaussedit.edit.roi import parse_roi
+from gaussedit.scene.roi import parse_roi
 from gaussedit.io import load_scene
 from gaussedit.registry import Registry
 from gaussedit.render import render_gaussians

@@ -7,7 +7,7 @@ import math
 import torch
 
 from gaussedit.cameras.camera import Cameras, intrinsics_from_fov, look_at
-from gaussedit.edit.evaluate import count_marker_views, iou, mean_object_colour, pixel_rays, sphere_silhouette
+from gaussedit.edit.heldout_figures import count_marker_views, iou, mean_object_colour, pixel_rays, sphere_silhouette
 
 
 def _camera(distance: float = 4.0, size: int = 64, fov: float = 60.0) -> Cameras:

@@ -15,7 +15,7 @@ from gaussedit.edit.initialize import (
     knn_distances,
     nn_spacing,
 )
-from gaussedit.edit.roi import parse_roi, split_scene
+from gaussedit.scene.roi import parse_roi, split_scene
 from gaussedit.errors import ConfigError
 from gaussedit.scene import LOGIT_0_1, Gaussians, sh_dc_to_rgb
 

@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from gaussedit.edit import run_edit
-from gaussedit.edit.numerics import NonFiniteError, NumericalGuard, _all_finite
+from gaussedit.run.numerics import NonFiniteError, NumericalGuard, _all_finite
 from gaussedit.registry import KINDS, Registry
 
 NAN_GUIDANCE = '''

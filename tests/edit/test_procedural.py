@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from gaussedit.edit.roi import parse_roi
+from gaussedit.scene.roi import parse_roi
 from gaussedit.scene.procedural import DEFAULT_CUBE_RGB, cube_on_ground
 from gaussedit.scene.gaussians import sh_dc_to_rgb
 

@@ -11,8 +11,8 @@ import torch
 from gaussedit.cameras.orbit import orbit_views
 from gaussedit.edit import EditEngine, load_edit_config, run_edit
 from gaussedit.scene.fingerprint import scene_fingerprint
-from gaussedit.edit.evaluate import iou
-from gaussedit.edit.roi import parse_roi
+from gaussedit.edit.heldout_figures import iou
+from gaussedit.scene.roi import parse_roi
 from gaussedit.guidance.mock_vocab import MockTextEncoder
 from gaussedit.registry import Registry
 from gaussedit.scene.gaussians import Gaussians

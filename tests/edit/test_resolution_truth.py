@@ -3,7 +3,7 @@ its steps, and a model that runs at another size anyway gets one warning that sa
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from types import SimpleNamespace
 from typing import Any
 

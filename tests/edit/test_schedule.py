@@ -5,14 +5,13 @@ import torch
 
 from gaussedit.edit.config import EditConfig, PiecewiseValue, RegularizerSchedule, TimestepSchedule
 from gaussedit.edit.schedule import (
-    derive_seed,
-    iteration_generator,
     p_local_at,
     piecewise_index,
     plan_step,
     regularizer_active,
     timestep_range,
 )
+from gaussedit.run.streams import derive_seed, iteration_generator
 
 
 def test_default_timestep_schedule_is_the_papers():

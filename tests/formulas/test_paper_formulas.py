@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from gaussedit.cameras.camera import Cameras, intrinsics_from_fov, look_at
-from gaussedit.guidance.sds import SDSConfig, ScoreDistillation, sample_timesteps
+from gaussedit.guidance.sds import ScoreDistillation, SDSConfig, sample_timesteps
 from gaussedit.protocols import DiffusionModel, Prompt
 
 

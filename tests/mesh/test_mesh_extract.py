@@ -11,7 +11,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from gaussedit.cameras.rotations import quaternion_to_rotation_matrix
-from gaussedit.edit.roi import parse_roi
+from gaussedit.scene.roi import parse_roi
 from gaussedit.mesh import MeshError
 from gaussedit.mesh.extract import density_grid, extract_mesh, save_mesh
 from gaussedit.scene.gaussians import Gaussians

@@ -12,7 +12,7 @@ import torch
 from gaussedit.cli.main import main
 from gaussedit.edit import load_edit_config, run_edit
 from gaussedit.scene.fingerprint import scene_fingerprint
-from gaussedit.edit.roi import parse_roi
+from gaussedit.scene.roi import parse_roi
 from gaussedit.io import load_scene
 
 pytestmark = pytest.mark.slow

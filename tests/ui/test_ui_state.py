@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import torch
 
-from gaussedit.edit.roi import OrientedBox, Sphere, format_roi_spec, parse_roi, split_scene
+from gaussedit.scene.roi import OrientedBox, Sphere, format_roi_spec, parse_roi, split_scene
 from gaussedit.errors import GaussEditError
 from gaussedit.scene.procedural import cube_on_ground
 from gaussedit.ui.paths import AllowedRoots, UnsafePathError

@@ -27,7 +27,6 @@ from collections import defaultdict
 from typing import Callable
 
 import numpy as np
-import torch
 import torch.nn.functional as F
 from torch import Tensor
 

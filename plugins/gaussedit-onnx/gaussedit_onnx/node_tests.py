@@ -106,7 +106,7 @@ def run_case(op: str, case) -> CaseResult:
 
 
 def _run_case(op: str, case) -> CaseResult:
-    from gaussedit_onnx.twin import MAX_TESTED_OPSET, MIN_OPSET, OnnxTwin, TwinUnsupportedError
+    from gaussedit_onnx.twin import MIN_OPSET, OnnxTwin, TwinUnsupportedError
 
     opset = _opset(case.model)
     if opset < MIN_OPSET:

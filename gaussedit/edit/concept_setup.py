@@ -14,8 +14,10 @@ from __future__ import annotations
 
 from typing import Any
 
+import torch
+
 from gaussedit.concepts.concept import Concept
-from gaussedit.errors import ConfigError
+from gaussedit.errors import ConfigError, GaussEditError
 
 
 def build_concept(config: Any, registry: Any, context: Any) -> Concept | None:
@@ -64,3 +66,21 @@ def check_resume_concept(stored: dict[str, Any] | None, concept: Concept | None)
         f"the checkpoint was made with {describe(theirs)}, this run has {describe(mine)}; resume with the concept "
         "the run started with"
     )
+
+
+def primary_model(pipeline: str, overrides: list[str]):
+    """The primary guidance's diffusion model of a pipeline (built like the engine builds it)."""
+    from gaussedit.config import load_pipeline_mapping
+    from gaussedit.edit.config import edit_config_from_mapping
+    from gaussedit.registry import BuildContext, Registry
+
+    data, label = load_pipeline_mapping(pipeline, overrides)
+    data.setdefault("prompt", {}).setdefault("object", "concept")  # learning needs no edit prompt
+    config = edit_config_from_mapping(data, label)
+    params = dict(config.guidance.params)
+    if "model" not in params:
+        raise GaussEditError(f"{label}: the [guidance] section names no model; concepts are learned by a model")
+    registry = Registry()
+    context = BuildContext(registry=registry, device=torch.device(config.device))
+    return registry.create("model", params["model"], dict(params.get("model_params", {})), context,
+                           where="guidance.model_params")  # fmt: skip

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from gaussedit.edit.roi import AxisAlignedBox, OrientedBox, Sphere, parse_roi, roi_from_mapping, split_scene
+from gaussedit.scene.roi import AxisAlignedBox, OrientedBox, Sphere, parse_roi, roi_from_mapping, split_scene
 from gaussedit.errors import ConfigError
 from gaussedit.scene import Gaussians
 
