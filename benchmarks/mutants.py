@@ -194,6 +194,12 @@ MUTANTS = (
            (("from gaussedit.errors import ConfigError\n",
              "from gaussedit.errors import ConfigError\nfrom gaussedit.edit import engine as _engine  # noqa: F401\n"),),
            ("tests/core/test_import_layers.py",)),
+    Mutant("stages-run-in-reverse", "the run's stages after the SDS loop run in reverse order (refine first)",
+           "gaussedit/edit/engine.py",
+           (("        for index, name in enumerate(order):\n", "        for index, name in reversed(list(enumerate(order))):\n"),),
+           ("tests/edit/test_stages.py",)),
+    Mutant("stage-resume-restarts", "a resumed plugin stage starts again from its first step", "gaussedit/edit/engine.py",
+           (("            stage.restore(self.pending_stage[1])\n", "            pass\n"),), ("tests/edit/test_stages.py",)),
 )
 
 

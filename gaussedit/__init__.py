@@ -1,8 +1,9 @@
 """gaussedit: edit 3D Gaussian Splatting scenes with text and image prompts.
 
-Layers, bottom to top: :mod:`gaussedit.protocols` and the data types (:mod:`gaussedit.scene`,
-:mod:`gaussedit.cameras`), I/O (:mod:`gaussedit.io`), the plugin registry (:mod:`gaussedit.registry`) and
-configs (:mod:`gaussedit.config`), the engine (:mod:`gaussedit.edit`), and the CLI (:mod:`gaussedit.cli`).
+Layers, bottom to top (docs/architecture.md; tests/core/test_import_layers.py checks them): foundations and configs,
+the registry, cameras, scenes and protocols, I/O / samplers / renderers / runs (:mod:`gaussedit.run`), concepts,
+models, guidance, the stage modules (mesh, evaluation, refine), the engine (:mod:`gaussedit.edit`), the
+applications (testing kit, web editor, batches) and the CLI (:mod:`gaussedit.cli`).
 """
 
 from importlib.metadata import PackageNotFoundError, version

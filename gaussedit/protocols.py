@@ -14,6 +14,7 @@ protocol               entry-point group            what it does
 :class:`Refiner`       ``gaussedit.refiners``       img2img refinement of rendered views
 :class:`ViewSampler`   ``gaussedit.view_samplers``  random training cameras around a centre
 :class:`Encoder`       ``gaussedit.encoders``       image/text embeddings for metrics (CLIP, DINOv2)
+:class:`Stage`         ``gaussedit.stages``         one step of a run's sequence, on a :class:`RunContext`
 =====================  ==========================  ===========================================================
 
 Conventions shared by all of them: images are (B, H, W, 3) float in [0, 1] (channel last, like gsplat's
@@ -35,6 +36,7 @@ from gaussedit.errors import ConfigError
 
 if TYPE_CHECKING:
     from gaussedit.concepts.concept import Concept, ConceptTrainingParts
+    from gaussedit.scene.gaussians import Gaussians
 
 RENDER_MODES = ("RGB", "D", "ED", "RGB+D", "RGB+ED")
 
@@ -435,3 +437,101 @@ class ViewSampler(Protocol):
     ) -> Cameras:
         """``batch`` cameras looking at ``center`` (3,), distances scaled by ``radius_scale`` (scene units)."""
         ...
+
+
+@dataclass
+class StageState:
+    """What a :class:`Stage` needs to continue where it stopped: its progress, tensors and JSON-ready facts.
+
+    Attributes:
+        step: units of work done (the stage's own count; checkpoint files are numbered by the run's total).
+        tensors: named tensors (stored in the checkpoint as ``buffers/stage/<stage name>/<name>``).
+        data: JSON-ready values (numbers, strings, lists, dicts).
+    """
+
+    step: int = 0
+    tensors: dict[str, Tensor] = field(default_factory=dict)
+    data: dict[str, Any] = field(default_factory=dict)
+
+
+@runtime_checkable
+class RunContext(Protocol):
+    """What a :class:`Stage` may read and change of the run it is part of.
+
+    Attributes:
+        seed: the run's seed (draw from :meth:`generator`, never from global state).
+        device, dtype: where the scene's tensors live.
+        renderer: the run's :class:`Renderer`.
+        view_sampler: the run's :class:`ViewSampler` (training views around the ROI).
+        roi_center: (3,) the ROI's centre; ``roi_radius``: its bounding radius (scene units).
+        up_axis: the scene's up axis ("+z", "-y", ...).
+        out_dir: the run folder, or None for an in-memory run.
+    """
+
+    seed: int
+    device: torch.device
+    dtype: torch.dtype
+    renderer: Any
+    view_sampler: Any
+    roi_center: Tensor
+    roi_radius: float
+    up_axis: str
+    out_dir: Any
+
+    def edited(self) -> "Gaussians":
+        """A detached copy of the edited Gaussians G_e as they are now."""
+        ...
+
+    def set_edited(self, gaussians: "Gaussians") -> None:
+        """Replace G_e (any count; the untouched Gaussians G_n stay as they are)."""
+        ...
+
+    def untouched(self) -> "Gaussians":
+        """The untouched Gaussians G_n (constant through the run)."""
+        ...
+
+    def render(self, gaussians: "Gaussians", cameras: Cameras) -> tuple[Tensor, Tensor]:
+        """(C, H, W, 3) renders and (C, H, W, 1) alphas of ``gaussians`` over the edit background, no gradient."""
+        ...
+
+    def generator(self, *keys: int) -> torch.Generator:
+        """A generator seeded from the run's seed, this stage and ``keys`` (the same keys give the same draws,
+        also after a resume)."""
+        ...
+
+    def checkpoint(self, state: StageState) -> Any:
+        """Write a checkpoint that resumes this stage at ``state`` (a no-op without a run folder); the path or
+        None."""
+        ...
+
+    def should_stop(self) -> bool:
+        """True once the user asked the run to stop (Ctrl-C): return from :meth:`Stage.run` at once, with
+        :meth:`Stage.state` describing where it stopped; the run then checkpoints it and stops."""
+        ...
+
+
+@runtime_checkable
+class Stage(Protocol):
+    """One step of a run's sequence (``[stages] order``), between or after the built-in ``initialize``,
+    ``optimize`` (the adaptive global-local SDS loop) and ``refine`` (texture refinement).
+
+    A stage gets its config from ``[stages.<name>]`` through its :class:`~gaussedit.registry.ComponentSpec`
+    (kind ``"stage"``). The run calls :meth:`restore` (when resuming inside this stage) then :meth:`run` once.
+    """
+
+    def run(self, context: RunContext) -> None:
+        """Do the stage's work on ``context`` (check :meth:`RunContext.should_stop` between units of work)."""
+        ...
+
+    def state(self) -> StageState:
+        """Where the stage is now (called for every checkpoint the run writes during or after it)."""
+        ...
+
+    def restore(self, state: StageState) -> None:
+        """Continue from ``state`` (a checkpoint's), before :meth:`run`."""
+        ...
+
+    def report(self) -> dict[str, Any]:
+        """JSON-ready facts for ``report.json``'s ``stages`` section."""
+        ...
+

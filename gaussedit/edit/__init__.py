@@ -7,14 +7,6 @@
 See ``docs/editing.md``.
 """
 
-from gaussedit.run.checkpoint import (
-    CheckpointError,
-    DamagedCheckpoint,
-    latest_checkpoint,
-    load_checkpoint,
-    resume_checkpoint,
-)
-from gaussedit.run.folder import list_checkpoints
 from gaussedit.edit.config import (
     DensifyConfig,
     EditConfig,
@@ -35,6 +27,14 @@ from gaussedit.edit.config import (
 from gaussedit.edit.engine import EditEngine, EditInterrupted, EditResult, check_out_dir, run_edit
 from gaussedit.edit.initialize import EditInit, InitConfig, initialize_edit
 from gaussedit.edit.prompting import EditPrompts, build_prompts
+from gaussedit.run.checkpoint import (
+    CheckpointError,
+    DamagedCheckpoint,
+    latest_checkpoint,
+    load_checkpoint,
+    resume_checkpoint,
+)
+from gaussedit.run.folder import list_checkpoints
 from gaussedit.scene.roi import (
     ROI,
     AxisAlignedBox,

@@ -24,6 +24,8 @@ Top-level keys of a pipeline file and the dataclass that validates each (all str
     [evaluation]    ...                         # EvaluationConfig
     [scene]         ...                         # SceneConfig (set by `gaussedit edit`: the scene's cameras, and
                                                 #   where view_sampler.up_axis came from)
+    [stages]        order = [...] ...           # StagesConfig (gaussedit.edit.stages: the run's sequence, plugin
+                                                #   stages and their [stages.params.NAME] tables)
 
 :func:`load_edit_config` reads a file or built-in pipeline, applies ``--set`` overrides and the CLI's
 ``--roi/--prompt/--seed/--iterations`` flags, validates, and checks the value ranges (:func:`check_edit_config`).
@@ -40,6 +42,7 @@ from gaussedit.config import ComponentRef, load_pipeline_mapping, normalize_comp
 from gaussedit.config.validate import check_finite
 from gaussedit.devices import check_device
 from gaussedit.edit.initialize import InitConfig, validate_init_config
+from gaussedit.edit.stages import StagesConfig, check_stages
 from gaussedit.errors import ConfigError
 from gaussedit.registry.hooks_config import check_hooks_section
 from gaussedit.render.budget import check_image_size
@@ -423,6 +426,7 @@ class EditPipelineConfig:
     refine: RefineConfig = field(default_factory=RefineConfig)
     export: ExportConfig = field(default_factory=ExportConfig)
     scene: SceneConfig = field(default_factory=SceneConfig)
+    stages: StagesConfig = field(default_factory=StagesConfig)
     hooks: dict[str, dict[str, Any]] = field(default_factory=dict)
     """``[hooks.NAME]`` per hook plugin: ``enabled = false`` turns it off for the run; other keys are its
     parameters (checked against the plugin's CONFIG when the engine starts; see docs/hooks.md)."""
@@ -525,6 +529,7 @@ def _check_milestones(label: str, key: str, milestones: list[int], n_values: int
 
 def check_edit_config(config: EditPipelineConfig, label: str = "pipeline") -> None:
     """Value-range checks the type validation cannot express; raises :class:`ConfigError` on the first."""
+    check_stages(config.stages, label)
     e = config.edit
     if e.iterations < 1:
         _fail(label, "edit.iterations", f"must be at least 1, got {e.iterations}")

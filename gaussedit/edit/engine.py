@@ -55,6 +55,7 @@ from gaussedit.edit.rendering import StepRenderer, scene_context, wants_scene_re
 from gaussedit.edit.report import REPORT_VERSION, software_versions, write_json
 from gaussedit.edit.resolution import mismatch_warning, resolution_from_pipeline, with_render_resolution
 from gaussedit.edit.schedule import plan_step
+from gaussedit.edit.stages import EngineRunContext, build_plugin_stages, state_from_checkpoint, state_to_checkpoint
 from gaussedit.edit.views import check_view_setup, sampler_up_axis, step_views
 from gaussedit.errors import ConfigError, GaussEditError, PluginError
 from gaussedit.memory import available_memory, gib, process_peak_rss
@@ -244,6 +245,10 @@ class EditEngine:
         self.pending_refine: ckpt.CheckpointData | None = None
         self.mesh_file: Path | None = None
         self.refine_stage: RefineStage | None = None
+        self.active_stage: str | None = None  # the plugin stage running now
+        self.stage_steps: dict[str, int] = {}  # steps of each finished plugin stage
+        self.stage_reports: dict[str, Any] = {}
+        self.pending_stage: tuple[str, Any] | None = None  # (name, StageState) to resume inside
         self.adaptation: dict[str, Any] = {}
         self.timer.seconds["setup"] += time.perf_counter() - t0
 
@@ -294,6 +299,7 @@ class EditEngine:
             )
         check_view_setup(cfg, guidance=self.guidance, regularizer=self.regularizer, view_sampler=self.view_sampler,
                          regularizer_views=self.regularizer_views)  # fmt: skip
+        self.stages = build_plugin_stages(self)  # [stages] order's plugin stages (gaussedit.edit.stages)
 
     @property
     def hooks(self) -> Any:
@@ -323,6 +329,18 @@ class EditEngine:
     def edited(self) -> Gaussians:
         """G_e as it is now (detached copy)."""
         return Gaussians(**{k: v.detach().clone() for k, v in self.params.items()}, extras=dict(self.extras))
+
+    def replace_edited(self, edited: Gaussians) -> None:
+        """Make ``edited`` the new G_e (a plugin stage's :meth:`~gaussedit.protocols.RunContext.set_edited`): fresh
+        leaves, a fresh optimizer and densification statistics."""
+        self._set_params(edited.to(self.device, self.dtype))
+        self.optimizer = self._make_optimizer()
+        self.densify_stats = DensifyStats.zeros(self.n_edit, device=self.device)
+
+    @property
+    def stage_offset(self) -> int:
+        """Steps of the finished plugin stages (checkpoint numbers count them after the SDS iterations)."""
+        return sum(self.stage_steps.values())
 
     def scene(self) -> Gaussians:
         """G_all = G_n ⊕ G_e as it is now (detached)."""
@@ -477,7 +495,7 @@ class EditEngine:
             "loss_curve": self.loss_curve,
             "rng": "per-iteration generators seeded from (seed, stream, iteration); no state to store",
             "torch_threads": torch.get_num_threads(),
-        }
+        } | ({"stage_steps": dict(self.stage_steps)} if self.config.stages.plugin_stages() else {})
 
     def checkpoint_data(self) -> ckpt.CheckpointData:
         """The current state as a :class:`~gaussedit.run.checkpoint.CheckpointData`."""
@@ -494,6 +512,20 @@ class EditEngine:
         path = ckpt.save_checkpoint(self.out_dir, self.checkpoint_data(), keep=self.config.edit.keep_checkpoints)
         logger.debug("checkpoint %s", path)
         self.hooks.gaussedit_checkpoint(step=self.step, path=path)
+        return path
+
+    def save_stage_checkpoint(self, name: str, state: Any, *, done: bool = False) -> Path | None:
+        """A checkpoint inside (or, ``done``, at the end of) plugin stage ``name`` at its ``state``; numbered after
+        the SDS iterations and the plugin stages before it. No-op without an output folder."""
+        if self.out_dir is None:
+            return None
+        data = self.checkpoint_data()
+        buffers, stage_json = state_to_checkpoint(name, state)
+        data.step = self.step + self.stage_offset + int(state.step)
+        data.buffers |= buffers
+        data.state |= stage_json | {"optimize_step": self.step, "stage_done": done}
+        path = ckpt.save_checkpoint(self.out_dir, data, keep=self.config.edit.keep_checkpoints)
+        self.hooks.gaussedit_checkpoint(step=data.step, path=path)
         return path
 
     def restore(self, data: ckpt.CheckpointData) -> None:
@@ -543,6 +575,15 @@ class EditEngine:
         self.loss_curve = {k: list(v) for k, v in state["loss_curve"].items()}
         self.step = self.resumed_from = optimize_step
         self.pending_refine = data if state.get("stage") == "refine" else None
+        self.stage_steps = {k: int(v) for k, v in state.get("stage_steps", {}).items()}
+        stage = state.get("stage")
+        order = self.config.stages.order
+        if stage in self.stages:  # inside or at the end of a plugin stage: the ones before it are done
+            self.stage_steps = {n: self.stage_steps.get(n, 0) for n in order[: order.index(stage)] if n in self.stages}
+            if state.get("stage_done"):
+                self.stage_steps[stage] = int(state.get("stage_step", 0))
+            else:
+                self.pending_stage = (stage, state_from_checkpoint(stage, data.buffers, state))
         logger.info("resuming at iteration %d of %d", self.step, self.config.edit.iterations)
 
     # ------------------------------------------------------------------ the loop
@@ -587,7 +628,6 @@ class EditEngine:
             raise failure from exc
 
     def _run(self) -> EditResult:
-        cfg = self.config.edit
         hooks = self.hooks
         for warning in self.setup_warnings:  # e.g. a model that runs at another resolution than its renders
             logger.warning("%s", warning)
@@ -598,6 +638,27 @@ class EditEngine:
         hooks.gaussedit_edit_start(
             config=self.config, scene=self.scene(), edited_count=self.n_edit, out_dir=self.out_dir
         )
+        order = self.config.stages.order
+        if "optimize" in order:
+            self._optimize()
+        for index, name in enumerate(order):
+            if name in self.stages and name not in self.stage_steps and self.pending_refine is None:
+                if self.out_dir is not None and not self.stage_steps and self.pending_stage is None:
+                    self.save_checkpoint()  # the end of stage 2: a crash in the next stage resumes from here
+                self._run_plugin_stage(index, name)
+            elif name == "refine" and self.config.refine.iterations:
+                self._refine()
+        try:
+            if self.out_dir is not None and self.refine_stage is None and not self.stage_steps:
+                self.save_checkpoint()  # (a plugin stage's last checkpoint is the final state already)
+            return self._finish()
+        except KeyboardInterrupt:  # while writing outputs: the final checkpoint (if written) resumes to them
+            found = run_folder.list_checkpoints(self.out_dir) if self.out_dir is not None else []
+            raise EditInterrupted(self.step, found[-1] if found else None, self.out_dir) from None
+
+    def _optimize(self) -> None:
+        """Stage 2: the adaptive global-local SDS loop, from ``self.step`` to ``edit.iterations``."""
+        cfg = self.config.edit
         with self.timer("adaptation"):
             self.adaptation = adapt_codecs(self)  # scene-adaptive codecs (a distilled tiny encoder), cached
         t_loop = time.perf_counter()
@@ -612,23 +673,45 @@ class EditEngine:
                     raise self._interrupted() from None
                 bar.update(self.step, losses["loss"], mode, which)
         self.timer.seconds["loop"] += time.perf_counter() - t_loop
-        if self.config.refine.iterations:
-            if self.out_dir is not None and self.pending_refine is None:
-                self.save_checkpoint()  # the end of stage 2: a crash while refining resumes from here
-            with _SigintGuard(enabled=self.out_dir is not None) as guard:
-                try:
-                    self.refine_stage = RefineStage(self, resume=self.pending_refine)
-                    self.refine_stage.run(guard)
-                except KeyboardInterrupt:
-                    path = self.refine_stage.save_checkpoint() if self.refine_stage is not None else None
-                    raise EditInterrupted(self.step + getattr(self.refine_stage, "step", 0), path, self.out_dir) from None
-        try:
-            if self.out_dir is not None and self.refine_stage is None:
-                self.save_checkpoint()
-            return self._finish()
-        except KeyboardInterrupt:  # while writing outputs: the final checkpoint (if written) resumes to them
-            found = run_folder.list_checkpoints(self.out_dir) if self.out_dir is not None else []
-            raise EditInterrupted(self.step, found[-1] if found else None, self.out_dir) from None
+
+    def _refine(self) -> None:
+        """Stage 3: texture refinement (:class:`gaussedit.refine.stage.RefineStage`)."""
+        if self.out_dir is not None and self.pending_refine is None and not self.stage_steps:
+            self.save_checkpoint()  # the end of stage 2: a crash while refining resumes from here
+        with _SigintGuard(enabled=self.out_dir is not None) as guard:
+            try:
+                self.refine_stage = RefineStage(self, resume=self.pending_refine)
+                self.refine_stage.run(guard)
+            except KeyboardInterrupt:
+                path = self.refine_stage.save_checkpoint() if self.refine_stage is not None else None
+                done = self.step + self.stage_offset + getattr(self.refine_stage, "step", 0)
+                raise EditInterrupted(done, path, self.out_dir) from None
+
+    def _run_plugin_stage(self, index: int, name: str) -> None:
+        """Plugin stage ``name`` (``index`` in ``[stages] order``): restore it when resuming inside it, run it on an
+        :class:`~gaussedit.edit.stages.EngineRunContext`, checkpoint at its end (or where Ctrl-C stopped it)."""
+        stage = self.stages[name]
+        if self.pending_stage is not None and self.pending_stage[0] == name:
+            stage.restore(self.pending_stage[1])
+            logger.info("resuming stage %s at step %d", name, self.pending_stage[1].step)
+            self.pending_stage = None
+        self.active_stage = name
+        t0 = time.perf_counter()
+        with _SigintGuard(enabled=self.out_dir is not None) as guard:
+            try:
+                stage.run(EngineRunContext(self, name, index, guard))
+            except KeyboardInterrupt:  # a second Ctrl-C: the stage's state may be half-way; keep its last checkpoint
+                found = run_folder.list_checkpoints(self.out_dir) if self.out_dir is not None else []
+                raise EditInterrupted(self.step + self.stage_offset, found[-1] if found else None, self.out_dir) from None
+            state = stage.state()
+            if guard.requested:
+                path = self.save_stage_checkpoint(name, state)
+                raise EditInterrupted(self.step + self.stage_offset + int(state.step), path, self.out_dir)
+        self.timer.seconds[f"stage_{name}"] += time.perf_counter() - t0
+        self.save_stage_checkpoint(name, state, done=True)
+        self.stage_steps[name] = int(state.step)
+        self.stage_reports[name] = stage.report()
+        self.active_stage = None
 
     # ------------------------------------------------------------------ outputs
     def preview_cameras(self) -> Cameras:
@@ -677,6 +760,7 @@ class EditEngine:
             "prompts": self.prompts.as_dict(),
             "concept": concept_summary(self.concept),
             "refine": self.refine_stage.report() if self.refine_stage is not None else None,
+            "stages": {"order": list(cfg.stages.order)} | self.stage_reports,
             "export": {"mesh": str(self.mesh_file) if self.mesh_file else None},
             "scene": {
                 "path": str(self.scene_path) if self.scene_path else None,

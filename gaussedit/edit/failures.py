@@ -19,19 +19,17 @@ import shutil
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from gaussedit.run import checkpoint as ckpt
-from gaussedit.run import folder as run_folder
 from gaussedit.edit.report import write_json
 from gaussedit.errors import GaussEditError
 from gaussedit.registry.failures import PluginFailure, error_line
+from gaussedit.run import checkpoint as ckpt
+from gaussedit.run import folder as run_folder
+from gaussedit.run.folder import REPORT_FILE
 
 if TYPE_CHECKING:
     from gaussedit.edit.engine import EditEngine
 
 logger = logging.getLogger(__name__)
-
-REPORT_FILE = "report.json"
-
 
 def stop_run(engine: EditEngine, exc: Exception, *, created_out_dir: bool) -> BaseException:
     """Apply the failure policy to ``exc`` raised by ``engine.run()``; returns the exception to raise."""
@@ -61,7 +59,8 @@ def _checkpoint_at_failure(engine: EditEngine) -> Path | None:
         return None
     found = run_folder.list_checkpoints(engine.out_dir) if engine.out_dir.is_dir() else []
     newest = found[-1] if found else None
-    consistent = not engine._mutating and engine.refine_stage is None and engine.step > 0
+    consistent = (not engine._mutating and engine.refine_stage is None and engine.active_stage is None
+                  and engine.step > 0)  # a plugin stage's own checkpoints stand
     if consistent and (newest is None or newest.name != run_folder.checkpoint_name(engine.step)):
         try:  # no hooks: a hook may be what failed
             return ckpt.save_checkpoint(engine.out_dir, engine.checkpoint_data(),

@@ -32,9 +32,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from gaussedit.scene.roi import ROI, RoiSplit
 from gaussedit.errors import ConfigError
 from gaussedit.scene.gaussians import LOGIT_0_1, Gaussians, identity_quats, rgb_to_sh_dc
+from gaussedit.scene.roi import ROI, RoiSplit
 from gaussedit.scene.stats import quantile_box
 
 logger = logging.getLogger(__name__)

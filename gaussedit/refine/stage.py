@@ -320,14 +320,14 @@ class RefineStage:
             "stage": self.name, "optimize_step": engine.step, "refine_step": self.step,
             "refine_history": self.history, "refine_figures": self.figures,
         }  # fmt: skip
-        return ckpt.CheckpointData(engine.step + self.step, engine.edited(), optimizer, buffers, state)
+        return ckpt.CheckpointData(engine.step + engine.stage_offset + self.step, engine.edited(), optimizer, buffers, state)
 
     def save_checkpoint(self) -> Path | None:
         engine = self.engine
         if engine.out_dir is None:
             return None
         path = ckpt.save_checkpoint(engine.out_dir, self.checkpoint_data(), keep=engine.config.edit.keep_checkpoints)
-        engine.hooks.gaussedit_checkpoint(step=engine.step + self.step, path=path)
+        engine.hooks.gaussedit_checkpoint(step=engine.step + engine.stage_offset + self.step, path=path)
         return path
 
     def _restore(self, data: ckpt.CheckpointData) -> None:

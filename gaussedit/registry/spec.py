@@ -30,6 +30,7 @@ KINDS: dict[str, str] = {
     "view_sampler": "gaussedit.view_samplers",
     "concept": "gaussedit.concepts",
     "encoder": "gaussedit.encoders",
+    "stage": "gaussedit.stages",
 }
 """Component kind -> entry-point group. Hook implementations use the separate group ``gaussedit.hooks``.
 

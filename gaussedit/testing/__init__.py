@@ -33,6 +33,7 @@ from gaussedit.testing.fixtures import (
     tiny_edit_config,
     tiny_edit_mapping,
 )
+from gaussedit.testing.stage_check import check_stage
 
 __all__ = [
     "CHECKS",
@@ -46,6 +47,7 @@ __all__ = [
     "check_refiner",
     "check_renderer",
     "check_sampler",
+    "check_stage",
     "check_view_sampler",
     "demo_scene",
     "make_cameras",

@@ -32,6 +32,7 @@ from gaussedit.testing.fixtures import (
     scene_context,
     tiny_edit_mapping,
 )
+from gaussedit.testing.stage_check import check_stage
 
 logger = logging.getLogger(__name__)
 from gaussedit.testing.checker import (
@@ -646,6 +647,7 @@ CHECKS: dict[str, Callable[..., ConformanceReport]] = {
     "view_sampler": check_view_sampler,
     "encoder": check_encoder,
     "concept": check_concept,
+    "stage": check_stage,
 }
 """Component kind -> its check."""
 
