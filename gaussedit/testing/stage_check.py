@@ -114,10 +114,10 @@ def check_stage(
             c.fail("report", f"report() is not JSON-ready ({exc}); return numbers, strings, lists and dicts")
         c.passed("report")
     asked = calls[0]
-    with c.check("deterministic", "a second run from the same seed"):
+    with c.check("build-deterministic", "a second run, with the stage built again, from the same seed"):
         if not edit(0, None, [0]).edited.equal(first.edited):
-            c.fail("deterministic", "two runs from the same seed gave different Gaussians; draw only from "
-                                    "context.generator(...)")  # fmt: skip
+            c.fail("build-deterministic", "two runs from the same seed gave different Gaussians; draw only from "
+                                          "context.generator(...)")  # fmt: skip
     if asked < 2 or threading.current_thread() is not threading.main_thread():  # Ctrl-C needs the main thread
         return c.report
     with tempfile.TemporaryDirectory(prefix="gaussedit-check-stage-") as folder, c.check("resume"):

@@ -79,7 +79,7 @@ def test_dropping_optimize_leaves_the_initialized_gaussians(small_scene, tiny_co
 
 def test_the_example_stage_passes_the_conformance_kit(registry) -> None:
     report = check_stage("example-smooth-colors", {"steps": 4, "rate": 0.5}, registry=registry)
-    assert {"stage-type", "edit", "report", "deterministic", "resume"} <= set(report.checks)
+    assert {"stage-type", "edit", "report", "build-deterministic", "resume"} <= set(report.checks)
 
 
 def test_a_plugin_stage_runs_between_the_loop_and_refinement(small_scene, tiny_config, registry) -> None:
