@@ -621,9 +621,9 @@ def _check_components(config: Any, registry: Any, fail: Any) -> None:
 
 def _scene_info(job: Job, scenes: dict[Path, tuple[str, Any, int]], fail: Any) -> tuple[str, Any, int]:
     """(fingerprint, centres, count) of the job's scene, loaded once per path."""
-    from gaussedit.scene.fingerprint import scene_fingerprint
     from gaussedit.errors import GaussEditError
     from gaussedit.io import load_scene
+    from gaussedit.scene.fingerprint import scene_fingerprint
 
     key = job.scene.resolve()
     if key not in scenes:

@@ -50,9 +50,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gaussedit.scene.roi import parse_roi, split_scene
     from gaussedit.io import load_scene
     from gaussedit.mesh.extract import MESH_SUFFIXES, check_mesh_args, extract_mesh, save_mesh
+    from gaussedit.scene.roi import parse_roi, split_scene
 
     src, dst = Path(args.scene), Path(args.output)
     if dst.suffix.lower() not in MESH_SUFFIXES:

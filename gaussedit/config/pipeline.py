@@ -14,11 +14,12 @@ registry, against the component's own config dataclass. Built-in pipelines ship 
 from __future__ import annotations
 
 import copy
-import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any, Iterable, Mapping
+
+import tomllib
 
 from gaussedit.errors import ConfigError
 from gaussedit.text_files import read_text_file

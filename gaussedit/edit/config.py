@@ -41,9 +41,16 @@ from typing import Any, Iterable, Literal, Mapping
 from gaussedit.config import ComponentRef, load_pipeline_mapping, normalize_components, validate_dataclass
 from gaussedit.config.validate import check_finite
 from gaussedit.devices import check_device
+from gaussedit.edit.densify import DensifyConfig
+from gaussedit.edit.export import ExportConfig
+from gaussedit.edit.heldout_figures import EvaluationConfig
 from gaussedit.edit.initialize import InitConfig, validate_init_config
+from gaussedit.edit.preview import PreviewConfig
+from gaussedit.edit.prompting import PromptConfig
+from gaussedit.edit.scene_setup import SceneConfig
 from gaussedit.edit.stages import StagesConfig, check_stages
 from gaussedit.errors import ConfigError
+from gaussedit.refine.stage import RefineConfig
 from gaussedit.registry.hooks_config import check_hooks_section
 from gaussedit.render.budget import check_image_size
 from gaussedit.render.errors import RenderInputError
@@ -133,86 +140,6 @@ class ViewConfig:
 
 
 @dataclass
-class PreviewConfig:
-    """``before.png``/``after.png``: a grid of ``views`` renders of the whole scene on an orbit around the ROI (about
-    the view sampler's up axis), or from the scene's own cameras; and ``turntable.mp4``, before | after side by side
-    on the same orbit (:mod:`gaussedit.edit.preview`).
-
-    Attributes:
-        views: number of views (evenly spaced azimuths, the first on the ROI's +x side).
-        width, height: pixels per view (with scene cameras: ``width``, and the height that keeps their aspect).
-        elevation_deg: camera elevation above the ROI centre.
-        fov_deg: horizontal field of view.
-        radius_factor: camera distance = factor x ROI radius scale.
-        columns: views per grid row.
-        cameras: ``"auto"``: ``views`` evenly chosen cameras of ``scene.cameras`` (those that see the ROI centre,
-            in azimuth order) when there are any, else the orbit; ``"orbit"``: always the orbit.
-        turntable: write ``turntable.mp4`` (needs the imageio-ffmpeg package).
-        turntable_frames: frames of one turn.
-        turntable_fps: its frame rate.
-    """
-
-    __pydantic_config__ = _FORBID_EXTRA
-
-    views: int = 8
-    width: int = 128
-    height: int = 128
-    elevation_deg: float = 20.0
-    fov_deg: float = 50.0
-    radius_factor: float = 3.2
-    columns: int = 4
-    cameras: Literal["auto", "orbit"] = "auto"
-    turntable: bool = True
-    turntable_frames: int = 24
-    turntable_fps: float = 12.0
-
-
-@dataclass
-class SceneConfig:
-    """What the command line found out about the input scene (``gaussedit edit``; :mod:`gaussedit.edit.scene_setup`).
-
-    Attributes:
-        cameras: the cameras file or folder that came with the scene (a 3DGS training output's ``cameras.json``,
-            a ``transforms.json`` or COLMAP model beside it); ``""``: none. ``edit.preview.cameras = "auto"``
-            previews from them.
-        up_source: where ``view_sampler.up_axis`` came from: ``"cameras"``, ``"scene"`` (estimated), ``"default"``,
-            ``"user"`` (``--up``, ``--set`` or the pipeline file); ``""``: not recorded (the Python API).
-        up_confidence: the estimate's confidence in [0, 1], or None.
-        up_detail: one clause on how it was found.
-    """
-
-    __pydantic_config__ = _FORBID_EXTRA
-
-    cameras: str = ""
-    up_source: Literal["", "cameras", "scene", "default", "user"] = ""
-    up_confidence: float | None = None
-    up_detail: str = ""
-
-
-@dataclass
-class DensifyConfig:
-    """Optional GaussianDreamer-style densify/prune of G_e (off by default, as in the paper's defaults).
-
-    Every ``every`` iterations in ``[start, stop)``: Gaussians whose mean 3D position-gradient norm since the last
-    densification exceeds ``grad_threshold`` are cloned (largest scale <= ``split_scale`` x ROI radius scale) or
-    split in two smaller ones (larger); then Gaussians with opacity below ``min_opacity`` are pruned. G_e never
-    grows beyond ``max_gaussians``. The statistic is the gradient of the 3D centres (renderer-independent), not
-    3DGS's screen-space one, so thresholds are in loss-per-scene-unit.
-    """
-
-    __pydantic_config__ = _FORBID_EXTRA
-
-    enabled: bool = False
-    start: int = 100
-    stop: int = 900
-    every: int = 100
-    grad_threshold: float = 2e-4
-    split_scale: float = 0.02
-    min_opacity: float = 0.005
-    max_gaussians: int = 200_000
-
-
-@dataclass
 class EditConfig:
     """The optimisation loop.
 
@@ -257,145 +184,6 @@ class EditConfig:
     log_every: int = 50
     preview: PreviewConfig = field(default_factory=PreviewConfig)
     densify: DensifyConfig = field(default_factory=DensifyConfig)
-
-
-@dataclass
-class PromptConfig:
-    """The prompts, written as templates with ``OBJECT``/``CATEGORY`` placeholders (gaussedit.guidance.prompts).
-
-    Attributes:
-        object: the object description that replaces ``OBJECT`` ("red sphere", "V* horse"); ``--prompt`` sets it
-            (a leading "a"/"an" is dropped, the templates supply the article).
-        category: the category word replacing ``CATEGORY`` and the concept token in the regulariser's prompt
-            ("horse"); empty: the last word of ``object`` that is not the concept token.
-        concept_token: the personalised token ("V*") the category-guided regulariser does not know.
-        local_template: prompt for renders of G_e alone.
-        global_template: prompt for renders of the whole scene (describe the surroundings here).
-        regularizer_template: template of the regulariser's prompt; empty: the local template. The concept token
-            is then replaced by the category word ("a V* horse" -> "a horse").
-        negative: negative prompt (placeholders work here too).
-    """
-
-    __pydantic_config__ = _FORBID_EXTRA
-
-    object: str = ""
-    category: str = ""
-    concept_token: str = "V*"
-    local_template: str = "a OBJECT"
-    global_template: str = "a OBJECT in a scene"
-    regularizer_template: str = ""
-    negative: str = ""
-
-
-@dataclass
-class EvaluationConfig:
-    """Figures computed on held-out views after the edit and written to the run report.
-
-    Attributes:
-        janus_marker: count, on the 4 side views around the ROI (azimuths 0, 90, 180 and 270 degrees, 0 = the
-            ROI's +x side), how many show the mock denoisers' marker colour (the Janus ablation's figure).
-        rings: number of 4-view sets, the k-th rotated by 90k/rings degrees; the report gives each count and
-            their mean. Note that a rotated set can see a one-sided marker from two views.
-        elevation_deg: elevation of the side views.
-        marker_tolerance: max RGB distance of a pixel to the marker colour.
-        marker_min_fraction: a view "shows the marker" when at least this fraction of its object pixels does.
-        resolution: pixels per (square) evaluation view.
-        metrics: measure the edit as the paper does (``docs/evaluation.md``): CLIP directional similarity between
-            the input and the edited scene (prompts ``prompt_original`` -> the local prompt without the concept
-            token) and DINO similarity of the edited views to ``reference`` (an image file; "" = the input scene's
-            views), on ``metric_views`` orbit views around the ROI; written to the report under ``metrics``.
-        metric_views: views of the metrics.
-        prompt_original: what the input shows ("a blue cube"), for CLIP directional similarity.
-        reference: reference image for DINO similarity ("" = the input scene's views).
-        encoders: the encoders file or built-in name (``[clip]`` and ``[dino]``; default the mocks).
-    """
-
-    __pydantic_config__ = _FORBID_EXTRA
-
-    janus_marker: bool = False
-    metrics: bool = False
-    metric_views: int = 8
-    prompt_original: str = ""
-    reference: str = ""
-    encoders: str = "mock-encoders"
-    rings: int = 1
-    elevation_deg: float = 10.0
-    marker_tolerance: float = 0.3
-    marker_min_fraction: float = 0.03
-    resolution: int = 64
-
-
-@dataclass
-class RefineConfig:
-    """Stage 3, texture refinement (``docs/refine.md``): targets I_d from the refiner (SDEdit) of renders of the
-    edited object, then reconstruction against them with (1 − λ) L1 + λ (1 − SSIM).
-
-    Attributes:
-        iterations: refinement steps (the paper: 0-200); 0 turns the stage off.
-        route: ``"gaussians"`` (optimise G_e's colours; the output stays a splat scene) or ``"mesh"`` (extract the
-            edited part as a mesh and optimise its vertex colours or UV texture; writes ``edited_mesh.<format>``).
-        views: refinement cameras (from the view sampler, around the ROI), each with a target.
-        heldout_views: further cameras with targets, never trained on: the report's held-out figures.
-        batch_size: views per step.
-        strength: SDEdit strength (noise level) of the targets; None: the refiner's own default.
-        resolution: (width, height) of the refinement renders; None: ``edit.resolution``.
-        refresh_every: iterative dataset update (Instruct-NeRF2NeRF): every K steps, re-make ``refresh_count``
-            targets from the current renders; 0 keeps the first targets.
-        refresh_count: targets refreshed each time.
-        ssim_weight: λ of the D-SSIM term.
-        attributes: G_e fields optimised by the ``gaussians`` route.
-        lr: Adam learning rates of the ``gaussians`` route, per attribute (the paper's stage-2 values by default).
-        mesh_resolution: density-grid resolution of the ``mesh`` route's extraction.
-        mesh_faces: simplify the mesh to about this many faces (None: as extracted).
-        texture: ``"vertex"`` (vertex colours) or ``"uv"`` (a per-face atlas texture of ``texture_size``²).
-        texture_size: atlas side in pixels.
-        mesh_lr: Adam learning rate of the vertex colours / texture.
-        checkpoint_every: write a checkpoint every K refinement steps (0: only at the end).
-        format: mesh file format of the ``mesh`` route.
-    """
-
-    __pydantic_config__ = _FORBID_EXTRA
-
-    iterations: int = 0
-    route: Literal["gaussians", "mesh"] = "gaussians"
-    views: int = 16
-    heldout_views: int = 4
-    batch_size: int = 4
-    strength: float | None = None
-    resolution: tuple[int, int] | None = None
-    refresh_every: int = 10
-    refresh_count: int = 4
-    ssim_weight: float = 0.2
-    attributes: list[str] = field(default_factory=lambda: ["sh_dc", "sh_rest"])
-    lr: LearningRates = field(default_factory=LearningRates)
-    mesh_resolution: int = 128
-    mesh_faces: int | None = None
-    texture: Literal["vertex", "uv"] = "vertex"
-    texture_size: int = 256
-    mesh_lr: float = 0.01
-    checkpoint_every: int = 50
-    format: Literal["glb", "obj", "ply"] = "glb"
-
-
-@dataclass
-class ExportConfig:
-    """Mesh export of the edited object at the end of the run (``edited_mesh.<format>``; ``docs/refine.md``).
-
-    Attributes:
-        mesh: export a mesh (the ``mesh`` refinement route writes its refined mesh either way).
-        format: ``"glb"``, ``"obj"`` or ``"ply"`` (vertex colours in all three).
-        resolution: density-grid resolution of the extraction.
-        faces: simplify to about this many faces (None: as extracted).
-        min_opacity: Gaussians below this opacity are ignored.
-    """
-
-    __pydantic_config__ = _FORBID_EXTRA
-
-    mesh: bool = False
-    format: Literal["glb", "obj", "ply"] = "glb"
-    resolution: int = 128
-    faces: int | None = None
-    min_opacity: float = 0.05
 
 
 @dataclass

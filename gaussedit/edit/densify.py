@@ -23,8 +23,30 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from gaussedit.edit.config import DensifyConfig
 from gaussedit.render.projection import quat_to_rotmat
+
+
+@dataclass
+class DensifyConfig:
+    """Optional GaussianDreamer-style densify/prune of G_e (off by default, as in the paper's defaults).
+
+    Every ``every`` iterations in ``[start, stop)``: Gaussians whose mean 3D position-gradient norm since the last
+    densification exceeds ``grad_threshold`` are cloned (largest scale <= ``split_scale`` x ROI radius scale) or
+    split in two smaller ones (larger); then Gaussians with opacity below ``min_opacity`` are pruned. G_e never
+    grows beyond ``max_gaussians``. The statistic is the gradient of the 3D centres (renderer-independent), not
+    3DGS's screen-space one, so thresholds are in loss-per-scene-unit.
+    """
+
+    __pydantic_config__ = {"extra": "forbid"}
+
+    enabled: bool = False
+    start: int = 100
+    stop: int = 900
+    every: int = 100
+    grad_threshold: float = 2e-4
+    split_scale: float = 0.02
+    min_opacity: float = 0.005
+    max_gaussians: int = 200_000
 
 
 @dataclass

@@ -8,8 +8,9 @@ with its one-line error and leaves no partial outputs; then it is written as ``e
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 from gaussedit.run.folder import MESH_FILE
 
@@ -17,6 +18,27 @@ if TYPE_CHECKING:
     from gaussedit.edit.engine import EditEngine
 
 logger = logging.getLogger(__name__)
+
+
+@dataclass
+class ExportConfig:
+    """Mesh export of the edited object at the end of the run (``edited_mesh.<format>``; ``docs/refine.md``).
+
+    Attributes:
+        mesh: export a mesh (the ``mesh`` refinement route writes its refined mesh either way).
+        format: ``"glb"``, ``"obj"`` or ``"ply"`` (vertex colours in all three).
+        resolution: density-grid resolution of the extraction.
+        faces: simplify to about this many faces (None: as extracted).
+        min_opacity: Gaussians below this opacity are ignored.
+    """
+
+    __pydantic_config__ = {"extra": "forbid"}
+
+    mesh: bool = False
+    format: Literal["glb", "obj", "ply"] = "glb"
+    resolution: int = 128
+    faces: int | None = None
+    min_opacity: float = 0.05
 
 
 def prepare_mesh(engine: "EditEngine") -> tuple[Any, str] | None:

@@ -16,6 +16,44 @@ from torch import Tensor
 from gaussedit.cameras.camera import Cameras
 
 
+@dataclass
+class EvaluationConfig:
+    """Figures computed on held-out views after the edit and written to the run report.
+
+    Attributes:
+        janus_marker: count, on the 4 side views around the ROI (azimuths 0, 90, 180 and 270 degrees, 0 = the
+            ROI's +x side), how many show the mock denoisers' marker colour (the Janus ablation's figure).
+        rings: number of 4-view sets, the k-th rotated by 90k/rings degrees; the report gives each count and
+            their mean. Note that a rotated set can see a one-sided marker from two views.
+        elevation_deg: elevation of the side views.
+        marker_tolerance: max RGB distance of a pixel to the marker colour.
+        marker_min_fraction: a view "shows the marker" when at least this fraction of its object pixels does.
+        resolution: pixels per (square) evaluation view.
+        metrics: measure the edit as the paper does (``docs/evaluation.md``): CLIP directional similarity between
+            the input and the edited scene (prompts ``prompt_original`` -> the local prompt without the concept
+            token) and DINO similarity of the edited views to ``reference`` (an image file; "" = the input scene's
+            views), on ``metric_views`` orbit views around the ROI; written to the report under ``metrics``.
+        metric_views: views of the metrics.
+        prompt_original: what the input shows ("a blue cube"), for CLIP directional similarity.
+        reference: reference image for DINO similarity ("" = the input scene's views).
+        encoders: the encoders file or built-in name (``[clip]`` and ``[dino]``; default the mocks).
+    """
+
+    __pydantic_config__ = {"extra": "forbid"}
+
+    janus_marker: bool = False
+    metrics: bool = False
+    metric_views: int = 8
+    prompt_original: str = ""
+    reference: str = ""
+    encoders: str = "mock-encoders"
+    rings: int = 1
+    elevation_deg: float = 10.0
+    marker_tolerance: float = 0.3
+    marker_min_fraction: float = 0.03
+    resolution: int = 64
+
+
 def pixel_rays(cameras: Cameras) -> tuple[Tensor, Tensor]:
     """World-space rays through every pixel centre.
 

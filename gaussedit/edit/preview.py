@@ -17,8 +17,9 @@ from __future__ import annotations
 
 import logging
 import math
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -31,6 +32,41 @@ logger = logging.getLogger(__name__)
 DIVIDER_PX = 2
 IMAGE_MARGIN = 0.05
 """The ROI centre must project this fraction of the image size inside each border for a scene camera to be used."""
+
+
+@dataclass
+class PreviewConfig:
+    """``before.png``/``after.png``: a grid of ``views`` renders of the whole scene on an orbit around the ROI (about
+    the view sampler's up axis), or from the scene's own cameras; and ``turntable.mp4``, before | after side by side
+    on the same orbit (:mod:`gaussedit.edit.preview`).
+
+    Attributes:
+        views: number of views (evenly spaced azimuths, the first on the ROI's +x side).
+        width, height: pixels per view (with scene cameras: ``width``, and the height that keeps their aspect).
+        elevation_deg: camera elevation above the ROI centre.
+        fov_deg: horizontal field of view.
+        radius_factor: camera distance = factor x ROI radius scale.
+        columns: views per grid row.
+        cameras: ``"auto"``: ``views`` evenly chosen cameras of ``scene.cameras`` (those that see the ROI centre,
+            in azimuth order) when there are any, else the orbit; ``"orbit"``: always the orbit.
+        turntable: write ``turntable.mp4`` (needs the imageio-ffmpeg package).
+        turntable_frames: frames of one turn.
+        turntable_fps: its frame rate.
+    """
+
+    __pydantic_config__ = {"extra": "forbid"}
+
+    views: int = 8
+    width: int = 128
+    height: int = 128
+    elevation_deg: float = 20.0
+    fov_deg: float = 50.0
+    radius_factor: float = 3.2
+    columns: int = 4
+    cameras: Literal["auto", "orbit"] = "auto"
+    turntable: bool = True
+    turntable_frames: int = 24
+    turntable_fps: float = 12.0
 
 
 def orbit_preview_cameras(engine: Any, views: int) -> Cameras:

@@ -14,13 +14,40 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from gaussedit.edit.config import PromptConfig
 from gaussedit.errors import ConfigError
 from gaussedit.guidance.prompts import PromptTemplate, category_prompt, with_concept_token
 from gaussedit.protocols import Prompt
 
 if TYPE_CHECKING:
     from gaussedit.concepts.concept import Concept
+
+
+@dataclass
+class PromptConfig:
+    """The prompts, written as templates with ``OBJECT``/``CATEGORY`` placeholders (gaussedit.guidance.prompts).
+
+    Attributes:
+        object: the object description that replaces ``OBJECT`` ("red sphere", "V* horse"); ``--prompt`` sets it
+            (a leading "a"/"an" is dropped, the templates supply the article).
+        category: the category word replacing ``CATEGORY`` and the concept token in the regulariser's prompt
+            ("horse"); empty: the last word of ``object`` that is not the concept token.
+        concept_token: the personalised token ("V*") the category-guided regulariser does not know.
+        local_template: prompt for renders of G_e alone.
+        global_template: prompt for renders of the whole scene (describe the surroundings here).
+        regularizer_template: template of the regulariser's prompt; empty: the local template. The concept token
+            is then replaced by the category word ("a V* horse" -> "a horse").
+        negative: negative prompt (placeholders work here too).
+    """
+
+    __pydantic_config__ = {"extra": "forbid"}
+
+    object: str = ""
+    category: str = ""
+    concept_token: str = "V*"
+    local_template: str = "a OBJECT"
+    global_template: str = "a OBJECT in a scene"
+    regularizer_template: str = ""
+    negative: str = ""
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ import dataclasses
 import logging
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from gaussedit.errors import ConfigError
 from gaussedit.scene.up_axis import UpAxisEstimate, check_up_axis, user_up_axis
@@ -28,6 +28,28 @@ SAMPLER_SECTIONS = ("view_sampler", "regularizer_views")
 
 DEFAULT_SAMPLER = "orbit"
 """``[view_sampler]``'s component when the pipeline has none (:class:`~gaussedit.edit.config.EditPipelineConfig`)."""
+
+
+@dataclass
+class SceneConfig:
+    """What the command line found out about the input scene (``gaussedit edit``; :mod:`gaussedit.edit.scene_setup`).
+
+    Attributes:
+        cameras: the cameras file or folder that came with the scene (a 3DGS training output's ``cameras.json``,
+            a ``transforms.json`` or COLMAP model beside it); ``""``: none. ``edit.preview.cameras = "auto"``
+            previews from them.
+        up_source: where ``view_sampler.up_axis`` came from: ``"cameras"``, ``"scene"`` (estimated), ``"default"``,
+            ``"user"`` (``--up``, ``--set`` or the pipeline file); ``""``: not recorded (the Python API).
+        up_confidence: the estimate's confidence in [0, 1], or None.
+        up_detail: one clause on how it was found.
+    """
+
+    __pydantic_config__ = {"extra": "forbid"}
+
+    cameras: str = ""
+    up_source: Literal["", "cameras", "scene", "default", "user"] = ""
+    up_confidence: float | None = None
+    up_detail: str = ""
 
 
 @dataclass(frozen=True)

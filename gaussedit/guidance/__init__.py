@@ -14,7 +14,7 @@ from gaussedit.guidance.prompts import (
     expand_template,
     to_category_prompt,
 )
-from gaussedit.guidance.sds import SDSConfig, SDSOutput, ScoreDistillation
+from gaussedit.guidance.sds import ScoreDistillation, SDSConfig, SDSOutput
 
 __all__ = [
     "DEFAULT_CONCEPT_TOKEN",

@@ -28,8 +28,9 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import torch
 from torch import Tensor
@@ -39,7 +40,7 @@ from gaussedit.errors import ConfigError
 from gaussedit.refine.losses import l1_distance, reconstruction_loss
 from gaussedit.run import checkpoint as ckpt
 from gaussedit.run.numerics import NumericalGuard, describe_component
-from gaussedit.run.optim import LR_KEYS, adam_state, load_adam_state, named_adam
+from gaussedit.run.optim import LR_KEYS, LearningRates, adam_state, load_adam_state, named_adam
 from gaussedit.run.progress import LoopProgress
 from gaussedit.run.streams import make_generator
 
@@ -53,6 +54,58 @@ STREAM_REFINE_HELDOUT = 11
 STREAM_REFINE_TARGETS = 12
 STREAM_REFINE_STEP = 13
 _PREFIX = "refine_"  # checkpoint names are "adam/<group>/<key>": no slash inside a group name
+
+
+@dataclass
+class RefineConfig:
+    """Stage 3, texture refinement (``docs/refine.md``): targets I_d from the refiner (SDEdit) of renders of the
+    edited object, then reconstruction against them with (1 − λ) L1 + λ (1 − SSIM).
+
+    Attributes:
+        iterations: refinement steps (the paper: 0-200); 0 turns the stage off.
+        route: ``"gaussians"`` (optimise G_e's colours; the output stays a splat scene) or ``"mesh"`` (extract the
+            edited part as a mesh and optimise its vertex colours or UV texture; writes ``edited_mesh.<format>``).
+        views: refinement cameras (from the view sampler, around the ROI), each with a target.
+        heldout_views: further cameras with targets, never trained on: the report's held-out figures.
+        batch_size: views per step.
+        strength: SDEdit strength (noise level) of the targets; None: the refiner's own default.
+        resolution: (width, height) of the refinement renders; None: ``edit.resolution``.
+        refresh_every: iterative dataset update (Instruct-NeRF2NeRF): every K steps, re-make ``refresh_count``
+            targets from the current renders; 0 keeps the first targets.
+        refresh_count: targets refreshed each time.
+        ssim_weight: λ of the D-SSIM term.
+        attributes: G_e fields optimised by the ``gaussians`` route.
+        lr: Adam learning rates of the ``gaussians`` route, per attribute (the paper's stage-2 values by default).
+        mesh_resolution: density-grid resolution of the ``mesh`` route's extraction.
+        mesh_faces: simplify the mesh to about this many faces (None: as extracted).
+        texture: ``"vertex"`` (vertex colours) or ``"uv"`` (a per-face atlas texture of ``texture_size``²).
+        texture_size: atlas side in pixels.
+        mesh_lr: Adam learning rate of the vertex colours / texture.
+        checkpoint_every: write a checkpoint every K refinement steps (0: only at the end).
+        format: mesh file format of the ``mesh`` route.
+    """
+
+    __pydantic_config__ = {"extra": "forbid"}
+
+    iterations: int = 0
+    route: Literal["gaussians", "mesh"] = "gaussians"
+    views: int = 16
+    heldout_views: int = 4
+    batch_size: int = 4
+    strength: float | None = None
+    resolution: tuple[int, int] | None = None
+    refresh_every: int = 10
+    refresh_count: int = 4
+    ssim_weight: float = 0.2
+    attributes: list[str] = field(default_factory=lambda: ["sh_dc", "sh_rest"])
+    lr: LearningRates = field(default_factory=LearningRates)
+    mesh_resolution: int = 128
+    mesh_faces: int | None = None
+    texture: Literal["vertex", "uv"] = "vertex"
+    texture_size: int = 256
+    mesh_lr: float = 0.01
+    checkpoint_every: int = 50
+    format: Literal["glb", "obj", "ply"] = "glb"
 
 
 class RefineStage:

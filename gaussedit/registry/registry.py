@@ -19,8 +19,7 @@ import pluggy
 
 from gaussedit.config.validate import config_to_dict, validate_dataclass
 from gaussedit.errors import GaussEditError, PluginError
-from gaussedit.registry import hookspecs
-from gaussedit.registry import failures
+from gaussedit.registry import failures, hookspecs
 from gaussedit.registry.spec import HOOKS_GROUP, KINDS, SHARED_KINDS, BuildContext, ComponentSpec
 
 logger = logging.getLogger(__name__)

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from gaussedit.scene.gaussians import Gaussians, identity_quats, rgb_to_sh_dc, VALID_SH_REST
+from gaussedit.scene.gaussians import VALID_SH_REST, Gaussians, identity_quats, rgb_to_sh_dc
 
 DEFAULT_CUBE_RGB = (0.15, 0.35, 0.80)
 """The demo cube's colour (a mid blue, far from the red the demo edits it to)."""

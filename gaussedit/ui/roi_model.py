@@ -15,9 +15,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from gaussedit.scene.roi import ROI, AxisAlignedBox, OrientedBox, Sphere, format_roi_spec, parse_roi
 from gaussedit.errors import ConfigError
 from gaussedit.scene.gaussians import Gaussians
+from gaussedit.scene.roi import ROI, AxisAlignedBox, OrientedBox, Sphere, format_roi_spec, parse_roi
 
 ROI_SHAPES = ("box", "sphere")
 """The shapes the editor offers (a rotated box is written as ``obb:``)."""

@@ -157,8 +157,8 @@ class UiSession:
             GaussEditError: a missing or malformed scene, a missing ``--allow`` folder, a bad ``--roi``.
         """
         from gaussedit.config.pipeline import builtin_pipelines
-        from gaussedit.scene.roi import parse_roi
         from gaussedit.io import load_scene, save_scene
+        from gaussedit.scene.roi import parse_roi
 
         workspace = Path(config.workspace).expanduser()
         workspace.mkdir(parents=True, exist_ok=True)

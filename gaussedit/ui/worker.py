@@ -31,8 +31,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from gaussedit.run.folder import list_checkpoints
 from gaussedit.errors import GaussEditError
+from gaussedit.run.folder import list_checkpoints
 
 logger = logging.getLogger(__name__)
 
