@@ -28,13 +28,10 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import signal
-import threading
 import time
-from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator, Mapping
+from typing import Any, Mapping
 
 import torch
 from torch import Tensor
@@ -65,6 +62,7 @@ from gaussedit.registry.hooks_config import hook_settings, run_hook_manager
 from gaussedit.run import checkpoint as ckpt
 from gaussedit.run import folder as run_folder
 from gaussedit.run.folder import AFTER_FILE, BEFORE_FILE, REPORT_FILE, SCENE_FILE, check_out_dir, clean_out_dir
+from gaussedit.run.interrupts import PhaseTimer, SigintGuard
 from gaussedit.run.numerics import NumericalGuard
 from gaussedit.run.optim import LR_KEYS, adam_state, load_adam_state, named_adam
 from gaussedit.run.progress import LoopProgress
@@ -121,46 +119,6 @@ class EditResult:
     report: dict[str, Any]
     out_dir: Path | None
     roi: ROI
-
-
-class PhaseTimer:
-    """Accumulates wall-clock seconds per named phase."""
-
-    def __init__(self) -> None:
-        self.seconds: dict[str, float] = defaultdict(float)
-
-    @contextlib.contextmanager
-    def __call__(self, name: str) -> Iterator[None]:
-        t0 = time.perf_counter()
-        try:
-            yield
-        finally:
-            self.seconds[name] += time.perf_counter() - t0
-
-
-class _SigintGuard:
-    """Turns the first Ctrl-C into a flag the loop checks between iterations (so a checkpoint is never taken
-    half-way through an Adam step); a second Ctrl-C interrupts at once. Only active in the main thread."""
-
-    def __init__(self, enabled: bool) -> None:
-        self.enabled = enabled and threading.current_thread() is threading.main_thread()
-        self.requested = False
-        self._previous: Any = None
-
-    def _handler(self, signum: int, frame: Any) -> None:
-        if self.requested:
-            raise KeyboardInterrupt
-        self.requested = True
-        logger.warning("Ctrl-C: stopping after this iteration and writing a checkpoint (press again to abort)")
-
-    def __enter__(self) -> "_SigintGuard":
-        if self.enabled:
-            self._previous = signal.signal(signal.SIGINT, self._handler)
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        if self.enabled:
-            signal.signal(signal.SIGINT, self._previous)
 
 
 def resolve_roi(spec: str | Mapping[str, Any] | ROI | None) -> ROI:
@@ -663,7 +621,7 @@ class EditEngine:
             self.adaptation = adapt_codecs(self)  # scene-adaptive codecs (a distilled tiny encoder), cached
         t_loop = time.perf_counter()
         bar = LoopProgress(cfg.iterations, start=self.step, enabled=self.show_progress, log_every=cfg.log_every)
-        with bar, _SigintGuard(enabled=self.out_dir is not None) as guard:
+        with bar, SigintGuard(enabled=self.out_dir is not None) as guard:
             for i in range(self.step, cfg.iterations):
                 try:
                     if guard.requested:
@@ -678,7 +636,7 @@ class EditEngine:
         """Stage 3: texture refinement (:class:`gaussedit.refine.stage.RefineStage`)."""
         if self.out_dir is not None and self.pending_refine is None and not self.stage_steps:
             self.save_checkpoint()  # the end of stage 2: a crash while refining resumes from here
-        with _SigintGuard(enabled=self.out_dir is not None) as guard:
+        with SigintGuard(enabled=self.out_dir is not None) as guard:
             try:
                 self.refine_stage = RefineStage(self, resume=self.pending_refine)
                 self.refine_stage.run(guard)
@@ -697,7 +655,7 @@ class EditEngine:
             self.pending_stage = None
         self.active_stage = name
         t0 = time.perf_counter()
-        with _SigintGuard(enabled=self.out_dir is not None) as guard:
+        with SigintGuard(enabled=self.out_dir is not None) as guard:
             try:
                 stage.run(EngineRunContext(self, name, index, guard))
             except KeyboardInterrupt:  # a second Ctrl-C: the stage's state may be half-way; keep its last checkpoint
