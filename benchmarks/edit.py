@@ -16,8 +16,9 @@ Two workloads:
   (views, context, render, guidance, backward, optimizer, other), the mean time of a local and of a global step
   and the it/s they give at the pipeline's 50/50 mix, the peak resident set (VmHWM) of each process,
   the speed ratio of the paths, and whether both ended with the same parameter bytes. ``--baseline-tree DIR``
-  adds a first column: the same loop run from another source tree (its ``gaussedit`` and ``gaussedit_cpu``,
-  e.g. the last commit's), so that a change of the kernels is measured against today's code in the same run.
+  adds a first column: the same loop run from another source tree (its ``gaussedit`` and ``gaussedit_cpu``
+  and its own copy of this script, on the first path of ``--paths``; e.g. the last commit's), so that a change
+  of the kernels or the engine is measured against today's code in the same run.
 
 After a warm-up (numba caches, target building) each times ``--iterations`` steps of the engine. The split:
 
@@ -209,12 +210,15 @@ def run_paper(args: argparse.Namespace) -> None:
     if args.baseline_tree:  # another source tree (e.g. `git archive HEAD | tar -x -C DIR`), first column
         tree = Path(args.baseline_tree).resolve()
         tree_env = env | {"PYTHONPATH": os.pathsep.join([str(tree), str(tree / "plugins" / "gaussedit-cpu")])}
-        runs = {"baseline tree": ("separate", tree_env)} | runs
+        script = {"GAUSSEDIT_BENCH_SCRIPT": str(tree / "benchmarks" / "edit.py")}
+        first_path = next(iter(runs.values()))[0] if runs else "fused"  # the same render path as the next column
+        runs = {"baseline tree": (first_path, tree_env | script)} | runs
     paths = list(runs)
     best: dict[str, dict] = {}
     for _ in range(args.repeat):
         for column, (path, child_env) in runs.items():  # alternating: a load change on shared cores hits all
-            cmd = [sys.executable, __file__, "--paper-child", path, "--warmup", str(args.warmup),
+            script = child_env.get("GAUSSEDIT_BENCH_SCRIPT", __file__)  # the baseline tree runs its own script
+            cmd = [sys.executable, script, "--paper-child", path, "--warmup", str(args.warmup),
                    "--iterations", str(args.iterations), "--renderer", args.renderer]  # fmt: skip
             out = subprocess.run(cmd, env=child_env, check=True, capture_output=True, text=True).stdout
             result = json.loads(out.strip().splitlines()[-1])
