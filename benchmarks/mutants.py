@@ -33,8 +33,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from source_trees import copy_working_tree, python_path
+
 REPO = Path(__file__).resolve().parents[1]
-PLUGIN_DIRS = ("plugins/gaussedit-cpu", "plugins/gaussedit-gsplat", "plugins/gaussedit-onnx")
 NUMBA_FILES = ("plugins/gaussedit-cpu/gaussedit_cpu/",)
 
 
@@ -203,23 +204,9 @@ MUTANTS = (
 )
 
 
-def copy_tree(dst: Path) -> None:
-    """The working tree as it is now (tracked files and untracked, non-ignored ones) into ``dst``, mtimes kept."""
-    listed = subprocess.run(
-        ["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
-        cwd=REPO, capture_output=True, check=True,
-    ).stdout.decode().split("\0")  # fmt: skip
-    for rel in filter(None, listed):
-        src = REPO / rel
-        if src.is_file():  # deleted in the working tree: not copied
-            target = dst / rel
-            target.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(src, target)
-
-
 def environment(copy: Path, numba_cache: Path) -> dict[str, str]:
     env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(copy), *(str(copy / d) for d in PLUGIN_DIRS)])
+    env["PYTHONPATH"] = python_path(copy)
     env["NUMBA_CACHE_DIR"] = str(numba_cache)
     env["PYTHONDONTWRITEBYTECODE"] = "1"  # no .pyc in the copy: a mutant is never run from a stale one
     env.pop("PYTEST_ADDOPTS", None)
@@ -298,7 +285,7 @@ def main(argv: list[str] | None = None) -> int:
     tmp = Path(tempfile.mkdtemp(prefix="gaussedit-mutants-"))
     copy = tmp / "repo"
     try:
-        copy_tree(copy)
+        copy_working_tree(copy)
         shared = REPO.parent / "shared"
         if shared.is_dir():  # tests find their real data files at <repo>/../shared/data
             (tmp / "shared").symlink_to(shared, target_is_directory=True)

@@ -34,8 +34,9 @@ import tempfile
 import time
 from pathlib import Path
 
+from source_trees import check_revision, copy_revision, copy_working_tree, python_path
+
 REPO = Path(__file__).resolve().parents[1]
-PLUGIN_DIRS = ("plugins/gaussedit-cpu", "plugins/gaussedit-gsplat", "plugins/gaussedit-onnx")
 SMALL = [
     "edit.resolution=[32, 32]", "view_sampler.width=32", "view_sampler.height=32",
     "edit.preview.views=2", "edit.preview.width=32", "edit.preview.height=32", "edit.batch_size=2",
@@ -48,24 +49,9 @@ FILES = ("edited.ply", "before.png", "after.png")
 REPORT_KEYS = ("loss_curve", "counts", "refine", "evaluation", "iterations", "prompts")
 
 
-def copy_working_tree(dst: Path) -> None:
-    listed = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"], cwd=REPO,
-                            capture_output=True, check=True).stdout.decode().split("\0")  # fmt: skip
-    for rel in filter(None, listed):
-        src = REPO / rel
-        if src.is_file():
-            (dst / rel).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(src, dst / rel)
-
-
-def copy_revision(revision: str, dst: Path) -> None:
-    archive = subprocess.run(["git", "archive", revision], cwd=REPO, capture_output=True, check=True).stdout
-    subprocess.run(["tar", "-x", "-C", str(dst)], input=archive, check=True)
-
-
 def environment(tree: Path) -> dict[str, str]:
     env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(tree), *(str(tree / d) for d in PLUGIN_DIRS)])
+    env["PYTHONPATH"] = python_path(tree)
     env["PYTHONDONTWRITEBYTECODE"] = "1"
     env["OMP_NUM_THREADS"] = "1"
     env["GAUSSEDIT_CACHE_DIR"] = str(tree / ".cache")
@@ -125,6 +111,7 @@ def main() -> int:
     parser.add_argument("--mvdream", help="an MVDream ONNX export for the sd-mvdream job")
     parser.add_argument("--keep", action="store_true", help="keep the trees and output folders")
     args = parser.parse_args()
+    check_revision(args.against, "same_bytes")
     extra = {}
     if args.sd and args.mvdream:
         extra["sd-mvdream"] = ["sd-mvdream", f"guidance.model_params.path={json.dumps(args.sd)}",

@@ -533,11 +533,9 @@ class EditEngine:
         self.loss_curve = {k: list(v) for k, v in state["loss_curve"].items()}
         self.step = self.resumed_from = optimize_step
         self.pending_refine = data if state.get("stage") == "refine" else None
-        self.stage_steps = {k: int(v) for k, v in state.get("stage_steps", {}).items()}
+        self.stage_steps = {k: int(v) for k, v in state.get("stage_steps", {}).items()}  # the finished ones
         stage = state.get("stage")
-        order = self.config.stages.order
-        if stage in self.stages:  # inside or at the end of a plugin stage: the ones before it are done
-            self.stage_steps = {n: self.stage_steps.get(n, 0) for n in order[: order.index(stage)] if n in self.stages}
+        if stage in self.stages:  # inside or at the end of a plugin stage
             if state.get("stage_done"):
                 self.stage_steps[stage] = int(state.get("stage_step", 0))
             else:
@@ -599,12 +597,15 @@ class EditEngine:
         order = self.config.stages.order
         if "optimize" in order:
             self._optimize()
+        later = [n for n in order if n in self.stages and n not in self.stage_steps and self.pending_refine is None]
+        refine = "refine" in order and bool(self.config.refine.iterations)
+        fresh = self.pending_refine is None and self.pending_stage is None and not self.stage_steps
+        if self.out_dir is not None and (later or refine) and fresh:
+            self.save_checkpoint()  # the end of stage 2: a crash in a later stage resumes from here
         for index, name in enumerate(order):
-            if name in self.stages and name not in self.stage_steps and self.pending_refine is None:
-                if self.out_dir is not None and not self.stage_steps and self.pending_stage is None:
-                    self.save_checkpoint()  # the end of stage 2: a crash in the next stage resumes from here
+            if name in later:
                 self._run_plugin_stage(index, name)
-            elif name == "refine" and self.config.refine.iterations:
+            elif name == "refine" and refine:
                 self._refine()
         try:
             if self.out_dir is not None and self.refine_stage is None and not self.stage_steps:
@@ -634,8 +635,6 @@ class EditEngine:
 
     def _refine(self) -> None:
         """Stage 3: texture refinement (:class:`gaussedit.refine.stage.RefineStage`)."""
-        if self.out_dir is not None and self.pending_refine is None and not self.stage_steps:
-            self.save_checkpoint()  # the end of stage 2: a crash while refining resumes from here
         with SigintGuard(enabled=self.out_dir is not None) as guard:
             try:
                 self.refine_stage = RefineStage(self, resume=self.pending_refine)

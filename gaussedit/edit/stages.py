@@ -147,8 +147,7 @@ class EngineRunContext:
     def untouched(self) -> Gaussians:
         return self._engine.untouched
 
-    @torch.no_grad()
-    def render(self, gaussians: Gaussians, cameras: Cameras) -> tuple[Tensor, Tensor]:
+    def render(self, gaussians: Gaussians, cameras: Cameras) -> tuple[Tensor, Tensor]:  # no grad: render_views
         return self._engine.render_views(gaussians, cameras)
 
     def generator(self, *keys: int) -> torch.Generator:
