@@ -94,40 +94,41 @@ def build_paper_engine(iterations: int, path: str, renderer: str = "cpu"):
         gaussians, roi, label = scene.gaussians, scene.roi_spec, "procedural cube on ground (plant.splat absent)"
     config = load_edit_config("mock", overrides, roi=roi, prompt="a red sphere", iterations=iterations)
     engine = EditEngine(gaussians, config)
-    if hasattr(engine, "renders"):  # absent from trees before issue 14 (--baseline-tree): their one path
-        engine.renders.path = path
+    engine.ctx.renders.path = path
     return engine, label
 
 
 def time_engine(engine, warmup: int, iterations: int) -> tuple[float, dict[str, float]]:
     for i in range(warmup):
-        engine.iteration(i)
-    engine.timer.seconds.clear()
+        engine.optimize.iteration(i)
+    engine.ctx.timer.seconds.clear()
     t0 = time.perf_counter()
     for i in range(warmup, warmup + iterations):
-        engine.iteration(i)
-    return time.perf_counter() - t0, dict(engine.timer.seconds)
+        engine.optimize.iteration(i)
+    return time.perf_counter() - t0, dict(engine.ctx.timer.seconds)
 
 
 def time_bare_loop(engine, warmup: int, iterations: int) -> float:
     """The same work as the engine's loop (same draws, cameras, renders, SDS calls and Adam groups) written as a
     bare loop without the engine's bookkeeping, on a fresh engine's pieces."""
     from gaussedit.edit.schedule import plan_step
+    from gaussedit.edit.views import step_cameras
     from gaussedit.run.streams import iteration_generator
 
-    opt = engine.optimizer
+    opt = engine.ctx.optimizer
     t0 = 0.0
     for i in range(warmup + iterations):
         if i == warmup:
             t0 = time.perf_counter()
-        g = iteration_generator(engine.config.seed, i)
-        plan = plan_step(engine.config.edit, i, g, has_regularizer=False)
-        cams = engine.cameras_for(plan.mode, g)
-        images, scene = engine.renders.step(plan.mode, cams, plan.mode == "global")
-        context = engine.context_for(plan.mode, cams, None, scene)
-        prompt = engine.prompts.local if plan.mode == "local" else engine.prompts.global_
-        loss = engine.guidance(images, prompt, cams, timestep_range=plan.timestep_range, generator=g,
-                               context=context)["loss_sds"]  # fmt: skip
+        g = iteration_generator(engine.ctx.config.seed, i)
+        plan = plan_step(engine.ctx.config.edit, i, g, has_regularizer=False)
+        cams = step_cameras(engine.ctx, plan.mode, g)
+        images, scene = engine.ctx.renders.step(plan.mode, cams, plan.mode == "global", engine.ctx.edit_render_inputs(),
+                                                engine.ctx.untouched_act)  # fmt: skip
+        context = engine.ctx.context_for(plan.mode, cams, None, scene)
+        prompt = engine.ctx.prompts.local if plan.mode == "local" else engine.ctx.prompts.global_
+        loss = engine.ctx.guidance(images, prompt, cams, timestep_range=plan.timestep_range, generator=g,
+                                   context=context)["loss_sds"]  # fmt: skip
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -162,25 +163,25 @@ def paper_child(path: str, warmup: int, iterations: int, renderer: str = "cpu") 
 
     engine, label = build_paper_engine(warmup + iterations, path, renderer)
     for i in range(warmup):
-        engine.iteration(i)
-    engine.timer.seconds.clear()
+        engine.optimize.iteration(i)
+    engine.ctx.timer.seconds.clear()
     per_mode: dict[str, list[float]] = {"local": [], "global": []}
     for i in range(warmup, warmup + iterations):
         t0 = time.perf_counter()
-        engine.iteration(i)
-        per_mode[engine.loss_curve["mode"][-1]].append(time.perf_counter() - t0)
+        engine.optimize.iteration(i)
+        per_mode[engine.ctx.loss_curve["mode"][-1]].append(time.perf_counter() - t0)
     total = sum(map(sum, per_mode.values()))
-    seconds = dict(engine.timer.seconds)
-    modes = engine.loss_curve["mode"][warmup:]
+    seconds = dict(engine.ctx.timer.seconds)
+    modes = engine.ctx.loss_curve["mode"][warmup:]
     digest = hashlib.sha256()
-    for name in sorted(engine.params):
-        digest.update(engine.params[name].detach().contiguous().numpy().tobytes())
+    for name in sorted(engine.ctx.params):
+        digest.update(engine.ctx.params[name].detach().contiguous().numpy().tobytes())
     return {
         "path": path,
         "scene": label,
-        "n_edit": engine.n_edit,
-        "n_untouched": len(engine.untouched),
-        "up_axis": engine.up_axis,
+        "n_edit": engine.ctx.n_edit,
+        "n_untouched": len(engine.ctx.untouched),
+        "up_axis": engine.ctx.up_axis,
         "threads": torch.get_num_threads(),
         "iterations": iterations,
         "global_steps": modes.count("global"),
@@ -279,9 +280,9 @@ def run_default(args: argparse.Namespace) -> None:
     tune_allocator()  # as the command line does
     engine = build_engine(args.size, args.batch, args.gaussians, args.warmup + args.iterations)
     print(
-        f"edit loop: {engine.n_edit} Gaussians in G_e, {len(engine.untouched)} in G_n, {args.size}x{args.size}, "
-        f"B={args.batch}, renderer {engine.config.renderer.name}, guidance sds/{engine.config.guidance.params['model']}"
-        f", torch threads {torch.get_num_threads()}, render path {engine.renders.path}"
+        f"edit loop: {engine.ctx.n_edit} Gaussians in G_e, {len(engine.ctx.untouched)} in G_n, {args.size}x{args.size}, "
+        f"B={args.batch}, renderer {engine.ctx.config.renderer.name}, guidance sds/{engine.ctx.config.guidance.params['model']}"
+        f", torch threads {torch.get_num_threads()}, render path {engine.ctx.renders.path}"
     )
     total, s = time_engine(engine, args.warmup, args.iterations)
     rendering = s.get("loop_render", 0) + s.get("loop_backward", 0) + s.get("loop_context", 0)

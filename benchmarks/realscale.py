@@ -86,7 +86,9 @@ def child(args: argparse.Namespace) -> None:
         start = time.perf_counter()
         engine = EditEngine(scene, config)
         load = time.perf_counter() - start
-    model = engine.guidance.model
+    ctx = getattr(engine, "ctx", engine)  # trees before the run context kept the state on the engine
+    iteration = getattr(engine, "optimize", engine).iteration
+    model = ctx.guidance.model
     times = {p: 0.0 for p in PARTS}
     stamps: dict[str, float] = {}
     predict, encode = model.denoiser.predict_noise, model.codec.encode
@@ -117,27 +119,27 @@ def child(args: argparse.Namespace) -> None:
 
     model.denoiser.predict_noise, model.codec.encode = timed_predict, timed_encode
     adaptation = 0.0
-    if hasattr(engine, "adaptation"):
+    if hasattr(ctx, "adaptation"):
         from gaussedit.edit.adapt import adapt_codecs
 
         t0 = time.perf_counter()
-        engine.adaptation = adapt_codecs(engine)
+        ctx.adaptation = adapt_codecs(ctx)
         adaptation = time.perf_counter() - t0
     for i in range(args.warmup):
-        engine.iteration(i)
+        iteration(i)
     for p in PARTS:
         times[p] = 0.0
     phases = ("loop_render", "loop_backward", "loop_optimizer")
-    before = {k: engine.timer.seconds.get(k, 0.0) for k in phases}
+    before = {k: ctx.timer.seconds.get(k, 0.0) for k in phases}
     codec_backward = 0.0
     t_all = time.perf_counter()
     for i in range(args.warmup, args.warmup + args.iterations):
         stamps.clear()
-        engine.iteration(i)
+        iteration(i)
         if "images" in stamps and "latents" in stamps:
             codec_backward += stamps["images"] - stamps["latents"]
     total = time.perf_counter() - t_all
-    spent = {k: engine.timer.seconds.get(k, 0.0) - before[k] for k in phases}
+    spent = {k: ctx.timer.seconds.get(k, 0.0) - before[k] for k in phases}
     n = args.iterations
     times["render"] = spent["loop_render"]
     times["codec_backward"] = codec_backward
@@ -154,7 +156,7 @@ def child(args: argparse.Namespace) -> None:
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     print("REALSCALE " + json.dumps({
         "iteration_s": total / n, "parts_s": {p: times[p] / n for p in PARTS}, "peak_gib": peak / 2**30,
-        "load_s": load, "adaptation_s": adaptation, "adaptation": getattr(engine, "adaptation", {}),
+        "load_s": load, "adaptation_s": adaptation, "adaptation": getattr(ctx, "adaptation", {}),
     }))  # fmt: skip
 
 

@@ -30,7 +30,7 @@ from gaussedit.scene.procedural import cube_on_ground
 
 
 def held_out_cameras(engine: EditEngine, size: int = 64):
-    roi = engine.roi
+    roi = engine.ctx.roi
     return [
         orbit_views(8, center=roi.center.float(), radius=radius * roi.radius_scale, elevation_deg=elevation,
                     fov_deg=50.0, width=size, height=size, azimuth_start_deg=22.5)  # fmt: skip
@@ -43,22 +43,22 @@ def figures(engine: EditEngine) -> dict[str, float]:
     """Scene PSNR, object IoU and floater share of the engine's current G_e on held-out views."""
     from gaussedit.edit.engine import _activate
 
-    model = engine.guidance.model
-    prompt = engine.prompts.local.text
-    scene, edited = engine.scene(), engine.edited()
+    model = engine.ctx.guidance.model
+    prompt = engine.ctx.prompts.local.text
+    scene, edited = engine.ctx.scene(), engine.ctx.edited()
     mse, ious = [], []
     for cams in held_out_cameras(engine):
         codes = model.text_encoder.encode([prompt] * len(cams))
-        context = engine.context_for("global", cams)
+        context = engine.ctx.context_for("global", cams)
         target, _ = model.denoiser.render_target(codes, cams, context)
-        renders, _ = engine.render_views(scene, cams)
+        renders, _ = engine.ctx.render_views(scene, cams)
         mse.append(((renders - target) ** 2).mean())
-        local = dict(engine._roi_tensors, background_color=torch.zeros(3))
+        local = dict(engine.ctx.roi_tensors, background_color=torch.zeros(3))
         _, target_alpha = model.denoiser.render_target(codes, cams, local)
-        _, alphas = engine.rasterize([_activate(edited)], cams)
+        _, alphas = engine.ctx.rasterize([_activate(edited)], cams)
         ious.append(iou(alphas[..., 0] > 0.5, target_alpha[..., 0] > 0.5))
-    radius = float(engine.roi.half_extents.min())
-    distance = (edited.means - engine.roi.center.float()).norm(dim=1)
+    radius = float(engine.ctx.roi.half_extents.min())
+    distance = (edited.means - engine.ctx.roi.center.float()).norm(dim=1)
     opacity = torch.sigmoid(edited.opacity_logits)
     outside = distance > 1.1 * radius
     return {

@@ -26,7 +26,7 @@ log-scales and opacity logits.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Any, Protocol, TypedDict, runtime_checkable
 
 import torch
 from torch import Tensor
@@ -67,29 +67,67 @@ doubles the denoiser's batch; a model that uses them tiles them). Consumers must
 must not assume every value is a tensor (``up_axis`` is a string).
 """
 
+
+class GuidanceContext(TypedDict, total=False):
+    """The typed form of the ``context`` dict (:data:`SCENE_CONTEXT_KEYS` documents each key). The scene frame
+    (``object_center``, ``object_half_extents``, ``object_rotation``, ``up_axis``) is on every step; the others
+    where :data:`SCENE_CONTEXT_KEYS` says. Consumers read it like any dict and skip keys they do not know."""
+
+    object_center: Tensor
+    object_half_extents: Tensor
+    object_rotation: Tensor
+    up_axis: str
+    iteration: int
+    background_color: Tensor
+    background_images: Tensor
+    background_depths: Tensor
+
+
 RENDERED_CONTEXT_KEYS = ("background_images", "background_depths")
 """Context keys that cost a render (of the untouched Gaussians, no grad; composited from the step's projection of
 them where the renderer has ``rasterize_with_prefix``) on every global step: given only to a guidance or model that
 asks for them in its ``context_keys``."""
 
 
+FROZEN_ROWS = "frozen_rows"
+"""Renderer capability: :meth:`Renderer.rasterize` takes ``frozen_rows`` (see :class:`Renderer`)."""
+
+PREFIX_RENDER = "prefix_render"
+"""Renderer capability: the renderer has ``rasterize_with_prefix`` (see :class:`Renderer`)."""
+
+RENDERER_CAPABILITIES = (FROZEN_ROWS, PREFIX_RENDER)
+"""The optional extras a renderer may declare in its ``capabilities`` attribute."""
+
+
+def renderer_capabilities(renderer: Any) -> frozenset[str]:
+    """The known capabilities ``renderer`` declares (its ``capabilities`` attribute, a set of
+    :data:`RENDERER_CAPABILITIES`; none when absent). ``prefix_render`` counts only with a callable
+    ``rasterize_with_prefix``."""
+    declared = frozenset(getattr(renderer, "capabilities", ()) or ()) & frozenset(RENDERER_CAPABILITIES)
+    if PREFIX_RENDER in declared and not callable(getattr(renderer, "rasterize_with_prefix", None)):
+        declared -= {PREFIX_RENDER}
+    return declared
+
+
 @runtime_checkable
 class Renderer(Protocol):
     """A differentiable Gaussian rasterizer with gsplat 1.5's ``rasterization()`` arguments and conventions.
 
-    Two optional extras let a renderer save work in the edit loop (docs/renderers.md); a renderer without them
-    keeps working unchanged, and every :class:`~gaussedit.render.core.TileRasterizer` has both:
+    Two optional extras let a renderer save work in the edit loop (docs/renderers.md). A renderer declares the
+    ones it has in a ``capabilities`` attribute (a set of :data:`RENDERER_CAPABILITIES`; read by
+    :func:`renderer_capabilities`); a renderer without it keeps working unchanged, and every
+    :class:`~gaussedit.render.core.TileRasterizer` declares both:
 
     * ``frozen_rows: int = 0``, an extra keyword of :meth:`rasterize`: the first K of the N Gaussians need no
       gradients (the edit engine's untouched part, placed first on global steps). A renderer may skip their
       gradient work and leave their gradients zero or absent; renders and the other rows' gradients must not
-      change. The engine passes it only to a renderer whose ``rasterize`` signature names it (``**kwargs`` does
-      not count).
+      change. Declared by ``"frozen_rows"`` in ``capabilities``; the engine passes it to no other renderer.
     * ``rasterize_with_prefix(means, ..., height, *, frozen_rows, <rasterize's keywords>, prefix_backgrounds=None,
       prefix_render_mode="RGB+ED")``: returns ``((renders, alphas, meta), (prefix_renders, prefix_alphas,
       prefix_meta))``, the render of all N with ``frozen_rows`` and the render without gradients of the first
       ``frozen_rows`` alone in their own mode and backgrounds, from one projection of those rows; each must
-      equal what its own :meth:`rasterize` call gives. Without it the engine makes the two calls.
+      equal what its own :meth:`rasterize` call gives. Declared by ``"prefix_render"``; without it the engine
+      makes the two calls.
     """
 
     def rasterize(
@@ -178,7 +216,7 @@ class Guidance(Protocol):
         *,
         timestep_range: tuple[float, float],
         generator: torch.Generator,
-        context: dict[str, Any] | None = None,
+        context: GuidanceContext | None = None,
     ) -> dict[str, Tensor]:
         """Loss terms for a batch of renders.
 
@@ -247,7 +285,7 @@ class Denoiser(Protocol):
         conditioning: Tensor,
         *,
         cameras: Cameras | None = None,
-        context: dict[str, Any] | None = None,
+        context: GuidanceContext | None = None,
     ) -> Tensor:
         """ε-prediction.
 
@@ -380,7 +418,7 @@ class Refiner(Protocol):
         *,
         strength: float,
         generator: torch.Generator,
-        context: dict[str, Any] | None = None,
+        context: GuidanceContext | None = None,
     ) -> Tensor:
         """Refined versions of a batch of renders.
 

@@ -534,9 +534,9 @@ def check_jobs(jobs: list[Job], source: str | Path | None = None) -> list[Checke
 def _check_job(job: Job, registry: Any, scenes: dict[Path, tuple[str, Any, int]]) -> CheckedJob:
     from gaussedit.config import read_pipeline_text
     from gaussedit.edit import load_edit_config
-    from gaussedit.edit.engine import resolve_roi
     from gaussedit.edit.prompting import build_prompts
     from gaussedit.errors import GaussEditError
+    from gaussedit.scene.roi import resolve_roi
 
     def fail(key: str | None, exc: BaseException | str) -> JobsFileError:
         message = " ".join(str(exc).split())

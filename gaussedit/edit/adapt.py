@@ -11,13 +11,17 @@ from __future__ import annotations
 
 import hashlib
 import logging
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 
+from gaussedit.edit.views import step_cameras
 from gaussedit.guidance.sds import images_to_model_input
 from gaussedit.protocols import SceneAdaptiveCodec
 from gaussedit.run.streams import STREAM_ADAPT, make_generator
+
+if TYPE_CHECKING:
+    from gaussedit.edit.context import EditContext
 
 logger = logging.getLogger(__name__)
 
@@ -36,17 +40,17 @@ def adaptive_codecs(guidances: dict[str, Any]) -> dict[str, tuple[Any, SceneAdap
     return found
 
 
-def adapt_codecs(engine: Any) -> dict[str, Any]:
-    """Fit every scene-adaptive codec of the engine's guidances; role -> the figures each returned."""
-    codecs = adaptive_codecs({"guidance": engine.guidance, "regularizer": engine.regularizer})
+def adapt_codecs(ctx: "EditContext") -> dict[str, Any]:
+    """Fit every scene-adaptive codec of the ctx's guidances; role -> the figures each returned."""
+    codecs = adaptive_codecs({"guidance": ctx.guidance, "regularizer": ctx.regularizer})
     if not codecs:
         return {}
-    generator = make_generator(engine.config.seed, STREAM_ADAPT)
+    generator = make_generator(ctx.config.seed, STREAM_ADAPT)
     cameras = []
     while sum(len(c) for c in cameras) < ADAPT_VIEWS:
-        cameras.append(engine.cameras_for("global", generator))
+        cameras.append(step_cameras(ctx, "global", generator))
     figures: dict[str, Any] = {}
-    renders = torch.cat([engine.render_views(engine.input_scene, c)[0] for c in cameras])[:ADAPT_VIEWS]
+    renders = torch.cat([ctx.render_views(ctx.input_scene, c)[0] for c in cameras])[:ADAPT_VIEWS]
     for role, (model, codec) in codecs.items():
         images = images_to_model_input(renders.to(torch.float32), tuple(model.resolution))
         key = hashlib.sha256(images.contiguous().numpy().tobytes()).hexdigest()[:20]

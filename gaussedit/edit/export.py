@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any, Literal
 from gaussedit.run.folder import MESH_FILE
 
 if TYPE_CHECKING:
-    from gaussedit.edit.engine import EditEngine
+    from gaussedit.edit.context import EditContext
 
 logger = logging.getLogger(__name__)
 
@@ -41,22 +41,22 @@ class ExportConfig:
     min_opacity: float = 0.05
 
 
-def prepare_mesh(engine: "EditEngine") -> tuple[Any, str] | None:
+def prepare_mesh(ctx: "EditContext") -> tuple[Any, str] | None:
     """(trimesh mesh, format) to write for this edit, or None when no mesh is asked for.
 
     Raises:
         MeshError: the edited Gaussians give no surface (one line).
     """
-    stage = engine.refine_stage
+    stage = ctx.refine_stage
     if stage is not None and stage.config.route == "mesh":
         return stage.baked_mesh(), stage.config.format
-    export = engine.config.export
+    export = ctx.config.export
     if not export.mesh:
         return None
     from gaussedit.mesh.extract import extract_mesh
 
     mesh = extract_mesh(
-        engine.edited(), resolution=export.resolution, min_opacity=export.min_opacity, target_faces=export.faces
+        ctx.edited(), resolution=export.resolution, min_opacity=export.min_opacity, target_faces=export.faces
     )
     return mesh, export.format
 

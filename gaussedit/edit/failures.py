@@ -19,6 +19,7 @@ import shutil
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from gaussedit.edit.outputs import run_report
 from gaussedit.edit.report import write_json
 from gaussedit.errors import GaussEditError
 from gaussedit.registry.failures import PluginFailure, error_line
@@ -27,17 +28,17 @@ from gaussedit.run import folder as run_folder
 from gaussedit.run.folder import REPORT_FILE
 
 if TYPE_CHECKING:
-    from gaussedit.edit.engine import EditEngine
+    from gaussedit.edit.context import EditContext
 
 logger = logging.getLogger(__name__)
 
-def stop_run(engine: EditEngine, exc: Exception, *, created_out_dir: bool) -> BaseException:
-    """Apply the failure policy to ``exc`` raised by ``engine.run()``; returns the exception to raise."""
-    checkpoint = _checkpoint_at_failure(engine)
-    plugin = exc.plugin if isinstance(exc, PluginFailure) else engine.registry.blame(exc)
+def stop_run(ctx: EditContext, exc: Exception, *, created_out_dir: bool) -> BaseException:
+    """Apply the failure policy to ``exc`` raised by the engine's run of ``ctx``; returns the exception to raise."""
+    checkpoint = _checkpoint_at_failure(ctx)
+    plugin = exc.plugin if isinstance(exc, PluginFailure) else ctx.registry.blame(exc)
     original = exc.error if isinstance(exc, PluginFailure) else exc
-    _write_failed_report(engine, original, plugin, created_out_dir=created_out_dir)
-    where = f"; the run stopped after {engine.step} iterations, {_resume_hint(engine, checkpoint)}"
+    _write_failed_report(ctx, original, plugin, created_out_dir=created_out_dir)
+    where = f"; the run stopped after {ctx.step} iterations, {_resume_hint(ctx, checkpoint)}"
     if isinstance(exc, GaussEditError) or plugin is None:
         kind = "user error" if isinstance(exc, GaussEditError) else "error"
         logger.error("%s %s%s", kind, error_line(original), where)
@@ -45,33 +46,33 @@ def stop_run(engine: EditEngine, exc: Exception, *, created_out_dir: bool) -> Ba
     return PluginFailure.raised(plugin, original, "run", where)
 
 
-def _resume_hint(engine: EditEngine, checkpoint: Path | None) -> str:
-    if engine.out_dir is None:
+def _resume_hint(ctx: EditContext, checkpoint: Path | None) -> str:
+    if ctx.out_dir is None:
         return "in memory (no checkpoint)"
     if checkpoint is None:
         return "no checkpoint was written"
-    return f"checkpoint {checkpoint} (resume with gaussedit edit --resume {engine.out_dir})"
+    return f"checkpoint {checkpoint} (resume with gaussedit edit --resume {ctx.out_dir})"
 
 
-def _checkpoint_at_failure(engine: EditEngine) -> Path | None:
+def _checkpoint_at_failure(ctx: EditContext) -> Path | None:
     """The checkpoint the run resumes from: a new one of the current state when that is safe, else the newest."""
-    if engine.out_dir is None:
+    if ctx.out_dir is None:
         return None
-    found = run_folder.list_checkpoints(engine.out_dir) if engine.out_dir.is_dir() else []
+    found = run_folder.list_checkpoints(ctx.out_dir) if ctx.out_dir.is_dir() else []
     newest = found[-1] if found else None
-    consistent = (not engine._mutating and engine.refine_stage is None and engine.active_stage is None
-                  and engine.step > 0)  # a plugin stage's own checkpoints stand
-    if consistent and (newest is None or newest.name != run_folder.checkpoint_name(engine.step)):
+    consistent = (not ctx.mutating and ctx.refine_stage is None and ctx.active_stage is None
+                  and ctx.step > 0)  # a plugin stage's own checkpoints stand
+    if consistent and (newest is None or newest.name != run_folder.checkpoint_name(ctx.step)):
         try:  # no hooks: a hook may be what failed
-            return ckpt.save_checkpoint(engine.out_dir, engine.checkpoint_data(),
-                                        keep=engine.config.edit.keep_checkpoints)  # fmt: skip
+            return ckpt.save_checkpoint(ctx.out_dir, ctx.checkpoint_data(),
+                                        keep=ctx.config.edit.keep_checkpoints)  # fmt: skip
         except Exception:  # keep the original error; the newest periodic checkpoint still resumes
             logger.debug("could not write a checkpoint after the failure", exc_info=True)
     return newest
 
 
-def _write_failed_report(engine: EditEngine, exc: BaseException, plugin: Any, *, created_out_dir: bool) -> None:
-    out = engine.out_dir
+def _write_failed_report(ctx: EditContext, exc: BaseException, plugin: Any, *, created_out_dir: bool) -> None:
+    out = ctx.out_dir
     if out is None or not out.is_dir():
         return
     if not _has_files(out):
@@ -80,16 +81,16 @@ def _write_failed_report(engine: EditEngine, exc: BaseException, plugin: Any, *,
             logger.debug("removed the empty output folder %s", out)
         return
     try:
-        report = engine._report({})
+        report = run_report(ctx, {})
     except Exception:  # the state may be partial: a minimal report still records the failure
         logger.debug("full report unavailable after the failure", exc_info=True)
-        report = {"pipeline": engine.pipeline_label, "seed": engine.config.seed}
+        report = {"pipeline": ctx.pipeline_label, "seed": ctx.config.seed}
     report["status"] = "failed"
     report["outputs"] = {}
     report["error"] = {
         "type": type(exc).__name__,
         "message": " ".join(str(exc).split()),
-        "step": engine.step,
+        "step": ctx.step,
         "plugin": plugin.as_dict() if plugin is not None else None,
     }
     try:

@@ -8,12 +8,15 @@ Gaussians G_e alone (``alpha > 0.5``) and compared with an analytic silhouette (
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 from torch import Tensor
 
 from gaussedit.cameras.camera import Cameras
+
+if TYPE_CHECKING:
+    from gaussedit.edit.context import EditContext
 
 
 @dataclass
@@ -156,25 +159,25 @@ def count_marker_views(
     return MarkerCount(list(azimuths_deg), fractions, [f >= min_fraction for f in fractions])
 
 
-def janus_figures(engine: Any) -> dict[str, Any]:
-    """The Janus ablation's figure for an edit engine: on each ring of 4 side views around the ROI, how many show
+def janus_figures(ctx: "EditContext") -> dict[str, Any]:
+    """The Janus ablation's figure for an edit ctx: on each ring of 4 side views around the ROI, how many show
     the mock denoisers' marker colour (``evaluation.janus_marker``; see EvaluationConfig)."""
     from gaussedit.cameras.orbit import orbit_views
     from gaussedit.guidance.mock import marker_rgb_for
     from gaussedit.guidance.mock_vocab import parse_prompt
 
-    ev = engine.config.evaluation
-    marker = marker_rgb_for(parse_prompt(engine.prompts.local.text).rgb)
-    p = engine.config.edit.preview
+    ev = ctx.config.evaluation
+    marker = marker_rgb_for(parse_prompt(ctx.prompts.local.text).rgb)
+    p = ctx.config.edit.preview
     rings = []
     for k in range(ev.rings):
         start = 90.0 * k / ev.rings
         cams = orbit_views(
-            4, center=engine.roi.center.to(engine.dtype), radius=p.radius_factor * engine.roi.radius_scale,
+            4, center=ctx.roi.center.to(ctx.dtype), radius=p.radius_factor * ctx.roi.radius_scale,
             elevation_deg=ev.elevation_deg, fov_deg=p.fov_deg, width=ev.resolution, height=ev.resolution,
-            up_axis=engine.up_axis, azimuth_start_deg=start,
+            up_axis=ctx.up_axis, azimuth_start_deg=start,
         )  # fmt: skip
-        images, alphas = engine.render_views(engine.edited(), cams)
+        images, alphas = ctx.render_views(ctx.edited(), cams)
         azimuths = [start + 90.0 * j for j in range(4)]
         rings.append(
             count_marker_views(
@@ -198,21 +201,21 @@ def janus_figures(engine: Any) -> dict[str, Any]:
     }
 
 
-def edit_metrics(engine: Any) -> dict[str, Any]:
+def edit_metrics(ctx: "EditContext") -> dict[str, Any]:
     """The paper's figures of an edit (``evaluation.metrics``): CLIP directional similarity from the input scene to
     the edited one, DINO similarity of the edited views to the reference (see :mod:`gaussedit.evaluation`)."""
     from gaussedit.evaluation import evaluate_scenes
     from gaussedit.guidance.prompts import to_category_prompt
 
-    ev = engine.config.evaluation
+    ev = ctx.config.evaluation
     prompt_edit = to_category_prompt(
-        engine.prompts.local.text, engine.config.prompt.concept_token, engine.prompts.category
+        ctx.prompts.local.text, ctx.config.prompt.concept_token, ctx.prompts.category
     )
-    if engine.concept is not None:
-        prompt_edit = to_category_prompt(prompt_edit, engine.concept.token, engine.prompts.category)
+    if ctx.concept is not None:
+        prompt_edit = to_category_prompt(prompt_edit, ctx.concept.token, ctx.prompts.category)
     figures = evaluate_scenes(
-        engine.input_scene, engine.scene(), prompt_original=ev.prompt_original, prompt_edit=prompt_edit,
+        ctx.input_scene, ctx.scene(), prompt_original=ev.prompt_original, prompt_edit=prompt_edit,
         reference=ev.reference or None, views=ev.metric_views, encoders=ev.encoders,
-        center=engine.roi.center.float(), radius=engine.config.edit.preview.radius_factor * engine.roi.radius_scale,
+        center=ctx.roi.center.float(), radius=ctx.config.edit.preview.radius_factor * ctx.roi.radius_scale,
     )  # fmt: skip
     return {"metrics": figures}

@@ -19,13 +19,16 @@ import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import torch
 
 from gaussedit.cameras.camera import Cameras
 from gaussedit.run.folder import TURNTABLE_FILE
+
+if TYPE_CHECKING:
+    from gaussedit.edit.context import EditContext
 
 logger = logging.getLogger(__name__)
 
@@ -69,47 +72,47 @@ class PreviewConfig:
     turntable_fps: float = 12.0
 
 
-def orbit_preview_cameras(engine: Any, views: int) -> Cameras:
-    """``views`` cameras on the preview orbit around the ROI, about the engine's up axis."""
+def orbit_preview_cameras(ctx: "EditContext", views: int) -> Cameras:
+    """``views`` cameras on the preview orbit around the ROI, about the ctx's up axis."""
     from gaussedit.cameras.orbit import orbit_views
 
-    p = engine.config.edit.preview
+    p = ctx.config.edit.preview
     return orbit_views(
-        views, center=engine.roi.center.to(engine.dtype), radius=p.radius_factor * engine.roi.radius_scale,
-        elevation_deg=p.elevation_deg, fov_deg=p.fov_deg, width=p.width, height=p.height, up_axis=engine.up_axis,
+        views, center=ctx.roi.center.to(ctx.dtype), radius=p.radius_factor * ctx.roi.radius_scale,
+        elevation_deg=p.elevation_deg, fov_deg=p.fov_deg, width=p.width, height=p.height, up_axis=ctx.up_axis,
     )  # fmt: skip
 
 
-def preview_cameras(engine: Any) -> Cameras:
+def preview_cameras(ctx: "EditContext") -> Cameras:
     """The before/after preview views (module docstring): scene cameras that see the ROI, else the orbit."""
-    p = engine.config.edit.preview
-    if p.cameras == "auto" and engine.config.scene.cameras:
-        chosen = scene_preview_cameras(engine)
+    p = ctx.config.edit.preview
+    if p.cameras == "auto" and ctx.config.scene.cameras:
+        chosen = scene_preview_cameras(ctx)
         if chosen is not None:
             return chosen
-    return orbit_preview_cameras(engine, p.views)
+    return orbit_preview_cameras(ctx, p.views)
 
 
-def scene_preview_cameras(engine: Any) -> Cameras | None:
+def scene_preview_cameras(ctx: "EditContext") -> Cameras | None:
     """Up to ``edit.preview.views`` of the scene's cameras that see the ROI centre, or None (none do, or the
     cameras file cannot be read any more: a warning)."""
     from gaussedit.cameras import load_camera_views
     from gaussedit.cameras.orbit import orbit_basis
     from gaussedit.errors import GaussEditError
 
-    cfg = engine.config
+    cfg = ctx.config
     path = cfg.scene.cameras
     try:
         views = load_camera_views(path)
     except GaussEditError as exc:
         logger.warning("previews from an orbit: the scene's cameras are unusable (%s)", exc)
         return None
-    center = engine.roi.center.detach().cpu().to(torch.float64)
+    center = ctx.roi.center.detach().cpu().to(torch.float64)
     seeing = [v for v in views if _sees(v, center)]
     if not seeing:
         logger.info("previews from an orbit: none of the %d cameras in %s sees the ROI centre", len(views), path)
         return None
-    _, a0, a90 = orbit_basis(engine.up_axis)
+    _, a0, a90 = orbit_basis(ctx.up_axis)
 
     def azimuth(v: Any) -> float:
         eye = torch.linalg.inv(v.viewmat.to(torch.float64))[:3, 3] - center
@@ -130,7 +133,7 @@ def scene_preview_cameras(engine: Any) -> Cameras | None:
         Ks.append(K)
     cams = Cameras(torch.stack([v.viewmat.to(torch.float64) for v in chosen]), torch.stack(Ks), width, height)
     logger.debug("previews from %d of the %d cameras in %s that see the ROI", n, len(seeing), path)
-    return cams.to(engine.roi.center.device, engine.dtype)
+    return cams.to(ctx.roi.center.device, ctx.dtype)
 
 
 def _sees(view: Any, center: torch.Tensor) -> bool:
@@ -146,55 +149,55 @@ def _sees(view: Any, center: torch.Tensor) -> bool:
     return mx <= u <= view.width - mx and my <= v <= view.height - my
 
 
-def turntable_frames(engine: Any, before: Any, after: Any) -> torch.Tensor:
+def turntable_frames(ctx: "EditContext", before: Any, after: Any) -> torch.Tensor:
     """(F, H, 2W + divider, 3) float frames: ``before`` | ``after`` on the preview orbit."""
-    p = engine.config.edit.preview
-    cams = orbit_preview_cameras(engine, p.turntable_frames)
-    left, _ = engine.render_views(before, cams)
-    right, _ = engine.render_views(after, cams)
+    p = ctx.config.edit.preview
+    cams = orbit_preview_cameras(ctx, p.turntable_frames)
+    left, _ = ctx.render_views(before, cams)
+    right, _ = ctx.render_views(after, cams)
     divider = torch.ones(left.shape[0], left.shape[1], DIVIDER_PX, 3, dtype=left.dtype)
     return torch.cat([left, divider, right], dim=2)
 
 
-def write_turntable(engine: Any, final: Any) -> Path | None:
+def write_turntable(ctx: "EditContext", final: Any) -> Path | None:
     """Write ``turntable.mp4`` (input | edited) to the run folder when ``edit.preview.turntable``; its path."""
     from gaussedit.io.video import write_video
 
-    p = engine.config.edit.preview
-    if engine.out_dir is None or not p.turntable:
+    p = ctx.config.edit.preview
+    if ctx.out_dir is None or not p.turntable:
         return None
-    return write_video(turntable_frames(engine, engine.input_scene, final), engine.out_dir / TURNTABLE_FILE,
+    return write_video(turntable_frames(ctx, ctx.input_scene, final), ctx.out_dir / TURNTABLE_FILE,
                        fps=p.turntable_fps)  # fmt: skip
 
 
-def output_names(engine: Any, scene: str, before: str, after: str) -> dict[str, str]:
+def output_names(ctx: "EditContext", scene: str, before: str, after: str) -> dict[str, str]:
     """The report's ``outputs``: the scene and previews, and the turntable when written."""
-    if engine.out_dir is None:
+    if ctx.out_dir is None:
         return {}
     out = {"scene": scene, "before": before, "after": after}
-    if engine.config.edit.preview.turntable:
+    if ctx.config.edit.preview.turntable:
         out["turntable"] = TURNTABLE_FILE
     return out
 
 
-def up_axis_report(engine: Any) -> dict[str, Any]:
+def up_axis_report(ctx: "EditContext") -> dict[str, Any]:
     """The report's ``up_axis``: the axis the run used and where it came from (``[scene]``; "" when the run was
     configured in Python without the CLI's detection)."""
-    s = engine.config.scene
-    return {"axis": engine.up_axis, "source": s.up_source or "config", "confidence": s.up_confidence,
+    s = ctx.config.scene
+    return {"axis": ctx.up_axis, "source": s.up_source or "config", "confidence": s.up_confidence,
             "detail": s.up_detail, "preview_cameras": s.cameras or None}  # fmt: skip
 
 
-def log_up_axis(engine: Any) -> None:
+def log_up_axis(ctx: "EditContext") -> None:
     """One info line with the run's up axis (a warning when an estimate is unsure, suggesting ``--up``)."""
-    s = engine.config.scene
+    s = ctx.config.scene
     if not s.up_source:
         return
     confidence = f", confidence {s.up_confidence:.2f}" if s.up_confidence is not None else ""
     detail = f": {s.up_detail}" if s.up_detail else ""
     unsure = s.up_source in ("scene", "default") and (s.up_confidence or 0.0) < 0.3
     (logger.warning if unsure else logger.info)(
-        "up axis %s (from the %s%s%s)%s", engine.up_axis, s.up_source, detail, confidence,
+        "up axis %s (from the %s%s%s)%s", ctx.up_axis, s.up_source, detail, confidence,
         "; if the previews are sideways, pass --up" if unsure else "",
     )  # fmt: skip
 

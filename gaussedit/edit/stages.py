@@ -35,7 +35,7 @@ from gaussedit.run.streams import make_generator
 from gaussedit.scene.gaussians import Gaussians
 
 if TYPE_CHECKING:
-    from gaussedit.edit.engine import EditEngine
+    from gaussedit.edit.context import EditContext
 
 BUILTIN_STAGES = ("initialize", "optimize", "refine")
 """The paper's stages, in the only order they may take."""
@@ -98,19 +98,6 @@ def check_stages(stages: StagesConfig, label: str) -> None:
         )
 
 
-def build_plugin_stages(engine: "EditEngine") -> dict[str, Any]:
-    """The plugin stages of the engine's pipeline, built through the registry (one-line errors naming the key)."""
-    from gaussedit.registry import BuildContext
-
-    stages = engine.config.stages
-    context = BuildContext(registry=engine.registry, device=engine.device, dtype=engine.dtype)
-    return {
-        name: engine.registry.create("stage", name, dict(stages.params.get(name, {})), context,
-                                     where=f"stages.params.{name}")  # fmt: skip
-        for name in stages.plugin_stages()
-    }
-
-
 def state_to_checkpoint(name: str, state: StageState) -> tuple[dict[str, Tensor], dict[str, Any]]:
     """(buffers, JSON state) of a plugin stage's state in a checkpoint."""
     buffers = {f"{_TENSOR_PREFIX}{name}/{key}": t.detach().clone() for key, t in state.tensors.items()}
@@ -124,37 +111,44 @@ def state_from_checkpoint(name: str, buffers: dict[str, Tensor], state: dict[str
     return StageState(step=int(state.get("stage_step", 0)), tensors=tensors, data=dict(state.get("stage_state", {})))
 
 
-class EngineRunContext:
-    """The :class:`~gaussedit.protocols.RunContext` a plugin stage of an :class:`EditEngine` runs on."""
+class StageRunContext:
+    """The :class:`~gaussedit.protocols.RunContext` a plugin stage runs on: a narrow view of the edit's
+    :class:`~gaussedit.edit.context.EditContext` (what the protocol names, nothing more).
 
-    def __init__(self, engine: "EditEngine", name: str, index: int, stop: Any) -> None:
-        self._engine, self._name, self._index, self._stop = engine, name, index, stop
-        self.seed = engine.config.seed
-        self.device, self.dtype = engine.device, engine.dtype
-        self.renderer = engine.renderer
-        self.view_sampler = engine.view_sampler
-        self.roi_center = engine.roi.center.to(engine.device, engine.dtype)
-        self.roi_radius = float(engine.roi.radius_scale)
-        self.up_axis = engine.up_axis
-        self.out_dir: Path | None = engine.out_dir
+    Args:
+        ctx: the edit's run context.
+        name, index: the stage's name and place in ``[stages] order`` (its generators' stream).
+        stop: the run's SIGINT guard (``requested`` is :meth:`should_stop`).
+    """
+
+    def __init__(self, ctx: "EditContext", name: str, index: int, stop: Any) -> None:
+        self._ctx, self._name, self._index, self._stop = ctx, name, index, stop
+        self.seed = ctx.config.seed
+        self.device, self.dtype = ctx.device, ctx.dtype
+        self.renderer = ctx.renderer
+        self.view_sampler = ctx.view_sampler
+        self.roi_center = ctx.roi.center.to(ctx.device, ctx.dtype)
+        self.roi_radius = float(ctx.roi.radius_scale)
+        self.up_axis = ctx.up_axis
+        self.out_dir: Path | None = ctx.out_dir
 
     def edited(self) -> Gaussians:
-        return self._engine.edited()
+        return self._ctx.edited()
 
     def set_edited(self, gaussians: Gaussians) -> None:
-        self._engine.replace_edited(gaussians)
+        self._ctx.replace_edited(gaussians)
 
     def untouched(self) -> Gaussians:
-        return self._engine.untouched
+        return self._ctx.untouched
 
     def render(self, gaussians: Gaussians, cameras: Cameras) -> tuple[Tensor, Tensor]:  # no grad: render_views
-        return self._engine.render_views(gaussians, cameras)
+        return self._ctx.render_views(gaussians, cameras)
 
     def generator(self, *keys: int) -> torch.Generator:
         return make_generator(self.seed, STREAM_STAGES + self._index, *keys)
 
     def checkpoint(self, state: StageState) -> Path | None:
-        return self._engine.save_stage_checkpoint(self._name, state)
+        return self._ctx.save_stage_checkpoint(self._name, state)
 
     def should_stop(self) -> bool:
         return bool(self._stop.requested)

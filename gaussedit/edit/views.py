@@ -15,10 +15,16 @@ of every F in play, and a regulariser whose guidance is single-view (:func:`chec
 from __future__ import annotations
 
 import logging
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+import torch
+
+from gaussedit.cameras.camera import Cameras
 from gaussedit.edit.config import EditConfig, EditPipelineConfig
 from gaussedit.errors import ConfigError
+
+if TYPE_CHECKING:
+    from gaussedit.edit.context import EditContext
 
 logger = logging.getLogger(__name__)
 
@@ -55,6 +61,24 @@ def step_views(
         resolution = config.regularizer.resolution or config.resolution
         return sampler, (int(resolution[0]), int(resolution[1]))
     return view_sampler, (int(config.resolution[0]), int(config.resolution[1]))
+
+
+def step_cameras(ctx: "EditContext", mode: str, generator: torch.Generator, guidance: str = "primary") -> Cameras:
+    """B training cameras for a local or global step of the primary guidance or the regulariser, from that step's
+    view sampler at its render resolution (:func:`step_views`)."""
+    views = ctx.config.edit.views
+    center = ctx.roi.center.to(ctx.dtype)
+    if mode == "local":
+        scale = ctx.roi.radius_scale * views.local_radius_factor
+    elif views.global_center == "roi":
+        scale = ctx.roi.radius_scale * views.global_radius_factor
+    else:
+        center, scale = ctx.scene_frame()
+    sampler, (width, height) = step_views(ctx.config.edit, guidance, ctx.view_sampler, ctx.regularizer_views)
+    cams = sampler.sample(ctx.config.edit.batch_size, center=center, radius_scale=scale, generator=generator)
+    if (cams.width, cams.height) != (width, height):
+        cams = cams.resized(width, height)
+    return cams
 
 
 def check_regularizer_multiview(ref: Any, regularizer: Any) -> None:

@@ -45,7 +45,7 @@ from gaussedit.run.progress import LoopProgress
 from gaussedit.run.streams import make_generator
 
 if TYPE_CHECKING:
-    from gaussedit.edit.engine import EditEngine
+    from gaussedit.edit.context import EditContext
 
 logger = logging.getLogger(__name__)
 
@@ -112,18 +112,18 @@ class RefineStage:
     """The refinement stage of one edit (see the module docstring).
 
     Args:
-        engine: the edit (its renderer, G_e, cameras, prompts, context and refiner).
+        ctx: the edit's run context (its renderer, G_e, cameras, prompts, scene context and refiner).
         resume: a refinement checkpoint to continue from, or None to start the stage.
     """
 
     name = "refine"
 
-    def __init__(self, engine: "EditEngine", resume: ckpt.CheckpointData | None = None) -> None:
-        self.engine = engine
-        self.config = engine.config.refine
-        if engine.refiner is None:
+    def __init__(self, ctx: "EditContext", resume: ckpt.CheckpointData | None = None) -> None:
+        self.ctx = ctx
+        self.config = ctx.config.refine
+        if ctx.refiner is None:
             raise ConfigError('refine.iterations needs a [refiner] section (e.g. name = "sdedit")')
-        cfg = engine.config
+        cfg = ctx.config
         width, height = self.config.resolution or cfg.edit.resolution
         self.cameras = self._cameras(self.config.views, STREAM_REFINE_VIEWS, width, height)
         self.heldout = (
@@ -133,7 +133,7 @@ class RefineStage:
         )
         self.strength = self.config.strength
         if self.strength is None:  # the refiner's own default (Refiner.refine takes a float)
-            self.strength = getattr(getattr(engine.refiner, "config", None), "strength", None)
+            self.strength = getattr(getattr(ctx.refiner, "config", None), "strength", None)
         if self.strength is None:
             raise ConfigError("set refine.strength: the refiner has no default strength")
         t0 = time.perf_counter()
@@ -156,27 +156,27 @@ class RefineStage:
             self.figures = self._figures("before")
         else:
             self._restore(resume)
-        engine.timer.seconds["refine_setup"] += time.perf_counter() - t0
+        ctx.timer.seconds["refine_setup"] += time.perf_counter() - t0
 
     # ------------------------------------------------------------------ set-up
     def _cameras(self, n: int, stream: int, width: int, height: int) -> Cameras:
-        engine = self.engine
-        scale = engine.roi.radius_scale * engine.config.edit.views.local_radius_factor
-        g = make_generator(engine.config.seed, stream)
-        cams = engine.view_sampler.sample(n, center=engine.roi.center.to(engine.dtype), radius_scale=scale, generator=g)
+        ctx = self.ctx
+        scale = ctx.roi.radius_scale * ctx.config.edit.views.local_radius_factor
+        g = make_generator(ctx.config.seed, stream)
+        cams = ctx.view_sampler.sample(n, center=ctx.roi.center.to(ctx.dtype), radius_scale=scale, generator=g)
         return cams.resized(width, height) if (cams.width, cams.height) != (width, height) else cams
 
     def _setup_gaussians(self) -> None:
-        engine = self.engine
+        ctx = self.ctx
         lr = self.config.lr
-        self.attributes = [a for a in self.config.attributes if engine.params[a].numel() > 0]
-        self.optimizer = named_adam(engine.params, {a: getattr(lr, LR_KEYS[a]) for a in self.attributes})
+        self.attributes = [a for a in self.config.attributes if ctx.params[a].numel() > 0]
+        self.optimizer = named_adam(ctx.params, {a: getattr(lr, LR_KEYS[a]) for a in self.attributes})
 
     def _setup_mesh(self, resume: ckpt.CheckpointData | None) -> None:
         from gaussedit.mesh.extract import extract_mesh
         from gaussedit.mesh.raster import uv_atlas
 
-        engine = self.engine
+        ctx = self.ctx
         if resume is not None:
             import trimesh
 
@@ -185,7 +185,7 @@ class RefineStage:
             self.mesh = trimesh.Trimesh(vertices, faces, process=False)
         else:
             self.mesh = extract_mesh(
-                engine.edited(), resolution=self.config.mesh_resolution, target_faces=self.config.mesh_faces
+                ctx.edited(), resolution=self.config.mesh_resolution, target_faces=self.config.mesh_faces
             )
         self.vertices = torch.as_tensor(self.mesh.vertices, dtype=torch.float32)
         self.faces = torch.as_tensor(self.mesh.faces, dtype=torch.int64)
@@ -214,17 +214,17 @@ class RefineStage:
         """(b, H, W, 3) renders of the views ``index`` of a camera set, differentiable w.r.t. the parameters.
 
         ``initial`` renders the mesh route with the extracted vertex colours (the first targets' input)."""
-        engine = self.engine
+        ctx = self.ctx
         if self.config.route == "gaussians":
             from gaussedit.scene.gaussians import Gaussians
 
-            fields = {k: (v if k in self.attributes else v.detach()) for k, v in engine.params.items()}
-            renders, _ = engine.rasterize([Gaussians(**fields).render_inputs()], cameras[index])
+            fields = {k: (v if k in self.attributes else v.detach()) for k, v in ctx.params.items()}
+            renders, _ = ctx.rasterize([Gaussians(**fields).render_inputs()], cameras[index])
             return renders[..., :3]
         from gaussedit.mesh.raster import shade_texture, shade_vertex_colors
 
         fragments = self._mesh_fragments(cameras, key)
-        background = engine.background.to(torch.float32)
+        background = ctx.background.to(torch.float32)
         outs = []
         for i in index.tolist():
             if initial:
@@ -247,23 +247,23 @@ class RefineStage:
 
     def make_targets(self, renders: Tensor, cameras: Cameras, generator: torch.Generator) -> Tensor:
         """SDEdit targets I_d of (n, H, W, 3) renders (chunks of the batch size, draws in order from ``generator``)."""
-        engine = self.engine
+        ctx = self.ctx
         chunk = self.config.batch_size
         strength = self.strength
         outs = []
         for i in range(0, len(cameras), chunk):
             cams = cameras[i : i + chunk]
             outs.append(
-                engine.refiner.refine(
+                ctx.refiner.refine(
                     renders[i : i + chunk],
-                    engine.prompts.local,
+                    ctx.prompts.local,
                     cams,
                     strength=float(strength),
                     generator=generator,
-                    context=engine.context_for("local", cams),
+                    context=ctx.context_for("local", cams),
                 ).to(renders.dtype)  # fmt: skip
             )
-            refiner = describe_component("refiner", engine.config.refiner)
+            refiner = describe_component("refiner", ctx.config.refiner)
             self.numerics.check_values(self.step, "targets", outs[-1], refiner)
         return torch.cat(outs)
 
@@ -272,11 +272,11 @@ class RefineStage:
         """The tensors this stage optimises: G_e's refined attributes, or the mesh colours."""
         if self.config.route == "mesh":
             return {"color": self.color}
-        return {a: self.engine.params[a] for a in self.attributes}
+        return {a: self.ctx.params[a] for a in self.attributes}
 
     def iteration(self, k: int) -> float:
         """Refinement step ``k`` (0-based); returns its loss."""
-        g = make_generator(self.engine.config.seed, STREAM_REFINE_STEP, k)
+        g = make_generator(self.ctx.config.seed, STREAM_REFINE_STEP, k)
         c = self.config
         if c.refresh_every and k > 0 and k % c.refresh_every == 0 and c.refresh_count:
             index = torch.randperm(len(self.cameras), generator=g)[: c.refresh_count]
@@ -307,10 +307,10 @@ class RefineStage:
         Raises:
             KeyboardInterrupt: on Ctrl-C, after writing a checkpoint (the engine turns it into EditInterrupted).
         """
-        engine, c = self.engine, self.config
+        ctx, c = self.ctx, self.config
         t0 = time.perf_counter()
-        bar = LoopProgress(c.iterations, start=self.step, enabled=engine.show_progress,
-                           log_every=engine.config.edit.log_every, stage="refine")  # fmt: skip
+        bar = LoopProgress(c.iterations, start=self.step, enabled=ctx.show_progress,
+                           log_every=ctx.config.edit.log_every, stage="refine")  # fmt: skip
         with bar:
             for k in range(self.step, c.iterations):
                 if guard.requested:
@@ -319,7 +319,7 @@ class RefineStage:
                 bar.update(self.step, loss, self.config.route, "")
                 if c.checkpoint_every and self.step % c.checkpoint_every == 0 and self.step < c.iterations:
                     self.save_checkpoint()
-        engine.timer.seconds["refine"] += time.perf_counter() - t0
+        ctx.timer.seconds["refine"] += time.perf_counter() - t0
         self.figures.update(self._figures("after"))
         self.save_checkpoint()
 
@@ -360,7 +360,7 @@ class RefineStage:
 
     # ------------------------------------------------------------------ checkpoints
     def checkpoint_data(self) -> ckpt.CheckpointData:
-        engine = self.engine
+        ctx = self.ctx
         optimizer = adam_state(self.optimizer, _PREFIX)
         buffers = {_PREFIX + "targets": self.targets.detach().clone()}
         if self.heldout_targets is not None:
@@ -369,19 +369,15 @@ class RefineStage:
             buffers[_PREFIX + "color"] = self.color.detach().clone()
             buffers[_PREFIX + "mesh_vertices"] = torch.as_tensor(self.mesh.vertices, dtype=torch.float64)
             buffers[_PREFIX + "mesh_faces"] = torch.as_tensor(self.mesh.faces, dtype=torch.int64)
-        state = engine._state() | {
-            "stage": self.name, "optimize_step": engine.step, "refine_step": self.step,
+        state = ctx.checkpoint_state() | {
+            "stage": self.name, "optimize_step": ctx.step, "refine_step": self.step,
             "refine_history": self.history, "refine_figures": self.figures,
         }  # fmt: skip
-        return ckpt.CheckpointData(engine.step + engine.stage_offset + self.step, engine.edited(), optimizer, buffers, state)
+        return ckpt.CheckpointData(ctx.step + ctx.stage_offset + self.step, ctx.edited(), optimizer, buffers, state)
 
     def save_checkpoint(self) -> Path | None:
-        engine = self.engine
-        if engine.out_dir is None:
-            return None
-        path = ckpt.save_checkpoint(engine.out_dir, self.checkpoint_data(), keep=engine.config.edit.keep_checkpoints)
-        engine.hooks.gaussedit_checkpoint(step=engine.step + engine.stage_offset + self.step, path=path)
-        return path
+        """Write a refinement checkpoint (no-op without a run folder)."""
+        return self.ctx.write_checkpoint(self.checkpoint_data()) if self.ctx.out_dir is not None else None
 
     def _restore(self, data: ckpt.CheckpointData) -> None:
         state = data.state

@@ -32,7 +32,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from gaussedit.protocols import RENDER_MODES
+from gaussedit.protocols import FROZEN_ROWS, PREFIX_RENDER, RENDER_MODES
 from gaussedit.render.budget import check_image_size
 from gaussedit.render.errors import RenderInputError
 from gaussedit.render.projection import Projection, project_gaussians
@@ -293,6 +293,7 @@ class TileRasterizer(ABC):
 
     Attributes:
         tile_size: tile edge in pixels.
+        capabilities: both optional renderer extras (:data:`~gaussedit.protocols.RENDERER_CAPABILITIES`).
         rowwise_projection: whether :meth:`project` gives every Gaussian the same bits whatever the other rows
             are (a per-(camera, Gaussian) kernel such as ``cpu``'s fused one). Then the frozen prefix is projected
             in a no-grad call of its own (no backward work for it) and :meth:`rasterize_with_prefix` composites
@@ -304,6 +305,7 @@ class TileRasterizer(ABC):
 
     tile_size: int = 16
     rowwise_projection: bool | None = None
+    capabilities: frozenset[str] = frozenset({FROZEN_ROWS, PREFIX_RENDER})
 
     def rasterize(
         self,

@@ -9,6 +9,7 @@ import signal
 import threading
 import time
 from collections import defaultdict
+from pathlib import Path
 from typing import Any, Iterator
 
 logger = logging.getLogger(__name__)
@@ -52,3 +53,26 @@ class SigintGuard:
     def __exit__(self, *exc: Any) -> None:
         if self.enabled:
             signal.signal(signal.SIGINT, self._previous)
+
+
+class EditInterrupted(KeyboardInterrupt):
+    """A run was interrupted (Ctrl-C); a checkpoint was written when possible.
+
+    Attributes:
+        step: the run's steps completed (SDS iterations, then plugin stages' and refinement's steps).
+        checkpoint: the checkpoint to resume from (None when none could be written).
+        out_dir: the run folder, for ``gaussedit edit --resume``.
+    """
+
+    def __init__(self, step: int, checkpoint: Path | None, out_dir: Path | None) -> None:
+        super().__init__(step)
+        self.step, self.checkpoint, self.out_dir = step, checkpoint, out_dir
+
+    @property
+    def message(self) -> str:
+        if self.checkpoint is None:
+            return f"interrupted after {self.step} iterations; no checkpoint was written"
+        return (
+            f"interrupted after {self.step} iterations; checkpoint {self.checkpoint}; continue with: "
+            f"gaussedit edit --resume {self.out_dir}"
+        )

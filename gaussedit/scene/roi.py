@@ -412,6 +412,19 @@ def roi_from_mapping(mapping: Mapping[str, Any]) -> ROI:
     return OrientedBox(mapping["center"], mapping["half_extents"], mapping.get("rotation", (1.0, 0.0, 0.0, 0.0)))
 
 
+def resolve_roi(spec: str | Mapping[str, Any] | ROI | None) -> ROI:
+    """A pipeline's ``roi`` (spec string or table) as an :class:`ROI`.
+
+    Raises:
+        ConfigError: no ROI given, or a bad one.
+    """
+    if spec is None or (isinstance(spec, str) and not spec.strip()):
+        raise ConfigError("no ROI given: pass --roi box:XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX (or sphere:/obb:) or set roi")
+    if isinstance(spec, ROI):
+        return spec
+    return parse_roi(spec) if isinstance(spec, str) else roi_from_mapping(spec)
+
+
 # ---------------------------------------------------------------------------------------------- split
 @dataclass
 class RoiSplit:

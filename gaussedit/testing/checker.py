@@ -339,7 +339,7 @@ def _run_edit(c: _Checker, t: _Target, mapping: dict[str, Any], what: str) -> No
             if not bool(torch.isfinite(value).all()):
                 c.fail("edit", f"the edited Gaussians' {name} are not finite after {EDIT_ITERATIONS} iterations with "
                                f"{what}; the loss terms or their gradients are NaN/inf")  # fmt: skip
-        losses = [float(v) for v in engine.loss_curve.get("loss", [])]
+        losses = [float(v) for v in engine.ctx.loss_curve.get("loss", [])]
         if not losses or not all(np.isfinite(losses)):
             c.fail("edit", f"the edit's loss curve {losses} is empty or not finite with {what}")
 

@@ -43,9 +43,9 @@ class Recorder:
 def test_only_the_edited_gaussians_change(small_scene, tiny_config):
     scene = small_scene.gaussians
     engine = EditEngine(scene, tiny_config())
-    before = engine.edited()
+    before = engine.ctx.edited()
     result = engine.run()
-    mask = engine.split.inside_mask
+    mask = engine.ctx.split.inside_mask
     assert result.untouched.equal(scene.subset(~mask))
     n_out = int((~mask).sum())
     assert result.scene.subset(torch.arange(n_out)).equal(scene.subset(~mask))
@@ -57,9 +57,9 @@ def test_only_the_edited_gaussians_change(small_scene, tiny_config):
 
 def test_one_adam_group_per_attribute_with_configured_rates(small_scene, tiny_config):
     engine = EditEngine(small_scene.gaussians, tiny_config("edit.lr.means=0.123", "edit.lr.opacity=0.5"))
-    lrs = {g["name"]: g["lr"] for g in engine.optimizer.param_groups}
+    lrs = {g["name"]: g["lr"] for g in engine.ctx.optimizer.param_groups}
     assert lrs == {"means": 0.123, "log_scales": 5e-3, "quats": 1e-3, "opacity_logits": 0.5, "sh_dc": 5e-2}
-    params = [g["params"][0] for g in engine.optimizer.param_groups]
+    params = [g["params"][0] for g in engine.ctx.optimizer.param_groups]
     assert all(p.requires_grad and p.is_leaf for p in params)
     assert sum(p.shape[0] for p in params[:1]) == small_scene.n_object
 
@@ -104,7 +104,7 @@ class ContextSpy:
 @pytest.mark.parametrize("p_local", [0.0, 1.0])
 def test_local_and_global_steps_get_their_prompt_and_context(small_scene, tiny_config, p_local):
     engine = EditEngine(small_scene.gaussians, tiny_config(f"edit.p_local={p_local}", iterations=3))
-    engine.guidance = spy = ContextSpy(engine.guidance)
+    engine.ctx.guidance = spy = ContextSpy(engine.ctx.guidance)
     engine.run()
     assert len(spy.seen) == 3
     roi_keys = {"object_center", "object_half_extents", "object_rotation", "up_axis", "iteration"}
@@ -126,7 +126,7 @@ def test_local_and_global_steps_get_their_prompt_and_context(small_scene, tiny_c
 def test_timestep_schedule_reaches_the_guidance(small_scene, tiny_config):
     cfg = tiny_config("edit.timesteps.milestones=[2]", "edit.timesteps.ranges=[[0.5, 0.9], [0.1, 0.2]]", iterations=4)
     engine = EditEngine(small_scene.gaussians, cfg)
-    engine.guidance = spy = ContextSpy(engine.guidance)
+    engine.ctx.guidance = spy = ContextSpy(engine.ctx.guidance)
     engine.run()
     assert [c["range"] for c in spy.seen] == [(0.5, 0.9), (0.5, 0.9), (0.1, 0.2), (0.1, 0.2)]
 
@@ -135,7 +135,7 @@ def test_regularizer_alternates_with_the_category_prompt(small_scene, tiny_confi
     overrides = ["regularizer.model_params.resolution=[32, 32]", "regularizer.model_params.num_points=1024"]
     cfg = tiny_config(*overrides, iterations=6, prompt="a V* sphere", pipeline="mock-janus")
     engine = EditEngine(small_scene.gaussians, cfg)
-    engine.guidance, engine.regularizer = primary, reg = ContextSpy(engine.guidance), ContextSpy(engine.regularizer)
+    engine.ctx.guidance, engine.ctx.regularizer = primary, reg = ContextSpy(engine.ctx.guidance), ContextSpy(engine.ctx.regularizer)
     result = engine.run()
     assert len(primary.seen) == 3 and len(reg.seen) == 3
     assert {c["prompt"] for c in reg.seen} == {"a sphere"}
@@ -224,11 +224,13 @@ def test_the_untouched_scene_is_rendered_as_context_only_for_a_guidance_that_ask
     params = ["guidance.model_params={resolution = [32, 32]}"] if model == "mock-random" else []
     cfg = tiny_config(f"guidance.model={model!r}", *params, "edit.p_local=0.0", iterations=3)
     engine = EditEngine(small_scene.gaussians, cfg)
-    assert ("background_images" in engine.guidance.context_keys) is asks
+    assert ("background_images" in engine.ctx.guidance.context_keys) is asks
     modes = []
-    renderer = engine.renderer
+    renderer = engine.ctx.renderer
 
     class Counting:  # the render modes the renderer is asked for (G_n's comes with the main render, shared)
+        capabilities = renderer.capabilities
+
         def rasterize(self, *args, **kw):
             modes.append(kw.get("render_mode", "RGB"))
             return renderer.rasterize(*args, **kw)
@@ -237,14 +239,14 @@ def test_the_untouched_scene_is_rendered_as_context_only_for_a_guidance_that_ask
             modes.extend([kw["render_mode"], kw["prefix_render_mode"]])
             return renderer.rasterize_with_prefix(*args, **kw)
 
-    engine.renderer = Counting()
+    engine.ctx.renderer = Counting()
     seen = []
-    guidance = engine.guidance
-    engine.guidance = lambda images, prompt, cameras, **kw: seen.append(sorted(kw["context"])) or guidance(
+    guidance = engine.ctx.guidance
+    engine.ctx.guidance = lambda images, prompt, cameras, **kw: seen.append(sorted(kw["context"])) or guidance(
         images, prompt, cameras, **kw
     )
-    engine.guidance.context_keys = guidance.context_keys
+    engine.ctx.guidance.context_keys = guidance.context_keys
     for i in range(3):
-        engine.iteration(i)
+        engine.optimize.iteration(i)
     assert modes.count("RGB+ED") == (3 if asks else 0) and modes.count("RGB") == 3
     assert all(("background_images" in keys) is asks and ("background_color" in keys) is not asks for keys in seen)

@@ -152,13 +152,13 @@ def test_a_multiview_regularizer_and_a_compose_one_with_a_multiview_term_are_acc
     cfg = tiny_config()
     params = copy.deepcopy(cfg.guidance.params) | {"model": "mock-multiview"}
     cfg.regularizer = ComponentRef("sds", params)
-    assert EditEngine(small_scene.gaussians, cfg).regularizer.multiview
+    assert EditEngine(small_scene.gaussians, cfg).ctx.regularizer.multiview
     cfg.regularizer = ComponentRef("compose", {"terms": [{"name": "sds", **params}, {"name": "color-prior"}]})
     engine = EditEngine(small_scene.gaussians, cfg)
-    assert engine.regularizer.multiview and [t.key for t in engine.regularizer.terms] == ["sds", "color_prior"]
+    assert engine.ctx.regularizer.multiview and [t.key for t in engine.ctx.regularizer.terms] == ["sds", "color_prior"]
 
 
 def test_the_builtin_janus_pipeline_passes_the_check(small_scene, tiny_config):
     cfg = tiny_config("regularizer.model_params.resolution=[32, 32]", "regularizer.model_params.num_points=1024",
                       prompt="a V* sphere", pipeline="mock-janus")  # fmt: skip
-    assert EditEngine(small_scene.gaussians, cfg).regularizer.multiview
+    assert EditEngine(small_scene.gaussians, cfg).ctx.regularizer.multiview

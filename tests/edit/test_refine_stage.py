@@ -81,9 +81,9 @@ def test_gaussians_route_removes_colour_noise_and_keeps_the_shape() -> None:
     scene = noisy_sphere_scene()
     engine = EditEngine(scene, config("gaussians"))
     cams = heldout_views()
-    before, alpha_before = engine.render_views(engine.edited(), cams)
+    before, alpha_before = engine.ctx.render_views(engine.ctx.edited(), cams)
     result = engine.run()
-    after, alpha_after = engine.render_views(result.edited, cams)
+    after, alpha_after = engine.ctx.render_views(result.edited, cams)
     target = clean_target(cams)
     l1_before, l1_after = float((before - target).abs().mean()), float((after - target).abs().mean())
     assert l1_after <= 0.8 * l1_before, (l1_before, l1_after)
@@ -103,7 +103,7 @@ def test_mesh_route_refines_vertex_colours(tmp_path) -> None:
     engine = EditEngine(scene, config("mesh", 40, "refine.mesh_resolution=48", "refine.mesh_lr=0.05"),
                         out_dir=tmp_path / "run")  # fmt: skip
     result = engine.run()
-    stage = engine.refine_stage
+    stage = engine.ctx.refine_stage
     cams = heldout_views()
     fragments = rasterize_mesh(stage.vertices, stage.faces, cams)
     background = torch.ones(3)
@@ -112,7 +112,7 @@ def test_mesh_route_refines_vertex_colours(tmp_path) -> None:
     target = clean_target(cams)
     l1_before, l1_after = float((before - target).abs().mean()), float((after - target).abs().mean())
     assert l1_after <= 0.8 * l1_before, (l1_before, l1_after)
-    _, alphas = engine.render_views(result.edited, cams)
+    _, alphas = engine.ctx.render_views(result.edited, cams)
     assert iou(fragments.mask, alphas[..., 0] > 0.5) > 0.8  # the mesh has the Gaussians' shape (geometry stays fixed)
     assert (tmp_path / "run" / "edited_mesh.glb").is_file()
     assert result.report["export"]["mesh"].endswith("edited_mesh.glb")

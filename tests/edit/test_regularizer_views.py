@@ -52,12 +52,12 @@ def spherical(cameras, center):
 def test_regularizer_steps_use_the_ring_sampler_at_the_regularizer_resolution(small_scene, tiny_config):
     cfg = tiny_config(*RING, iterations=4, prompt="a V* sphere", pipeline="mock-janus")
     engine = EditEngine(small_scene.gaussians, cfg)
-    assert type(engine.regularizer_views).__name__ == "RingViewSampler"
-    assert engine.regularizer.model.frames == 4 and engine.guidance.frames == 1
-    engine.guidance, engine.regularizer = primary, reg = Spy(engine.guidance), Spy(engine.regularizer)
+    assert type(engine.ctx.regularizer_views).__name__ == "RingViewSampler"
+    assert engine.ctx.regularizer.model.frames == 4 and engine.ctx.guidance.frames == 1
+    engine.ctx.guidance, engine.ctx.regularizer = primary, reg = Spy(engine.ctx.guidance), Spy(engine.ctx.regularizer)
     result = engine.run()
     assert len(primary.seen) == 2 and len(reg.seen) == 2
-    center = engine.roi.center
+    center = engine.ctx.roi.center
     for call in reg.seen:
         cams = call["cameras"]
         assert call["images"] == (4, 24, 24, 3) and (cams.width, cams.height) == (24, 24)
@@ -134,26 +134,26 @@ def test_the_same_model_under_guidance_and_regularizer_is_loaded_once(small_scen
     cfg.guidance.params["model"] = "mock-multiview"  # a regulariser must be multi-view (check_view_setup)
     cfg.regularizer = ComponentRef(cfg.guidance.name, copy.deepcopy(cfg.guidance.params))
     engine = EditEngine(small_scene.gaussians, cfg)
-    assert engine.guidance is not engine.regularizer
-    assert engine.guidance.model is engine.regularizer.model
+    assert engine.ctx.guidance is not engine.ctx.regularizer
+    assert engine.ctx.guidance.model is engine.ctx.regularizer.model
     other = copy.deepcopy(cfg)
     other.regularizer.params["model_params"]["num_points"] = 512
     engine = EditEngine(small_scene.gaussians, other)
-    assert engine.guidance.model is not engine.regularizer.model
-    assert engine.regularizer.model.denoiser is not engine.guidance.model.denoiser
+    assert engine.ctx.guidance.model is not engine.ctx.regularizer.model
+    assert engine.ctx.regularizer.model.denoiser is not engine.ctx.guidance.model.denoiser
 
 
 def test_checkpoints_from_before_the_new_keys_resume(small_scene, tiny_config, tmp_path):
     cfg = tiny_config("edit.checkpoint_every=2", iterations=4)
     first = EditEngine(small_scene.gaussians, cfg, out_dir=tmp_path / "run")
-    first.iteration(0)
-    first.iteration(1)
-    data = first.checkpoint_data()
+    first.optimize.iteration(0)
+    first.optimize.iteration(1)
+    data = first.ctx.checkpoint_data()
     del data.state["config"]["regularizer_views"]  # the config of an older version
     del data.state["config"]["edit"]["regularizer"]["resolution"]
     second = EditEngine(small_scene.gaussians, cfg, out_dir=tmp_path / "run")
     second.restore(data)
-    assert second.step == 2
+    assert second.ctx.step == 2
     changed = copy.deepcopy(data)
     changed.state["config"]["edit"]["batch_size"] = 3
     with pytest.raises(ckpt.CheckpointError, match="differs in: edit"):

@@ -17,9 +17,11 @@ import torch
 
 from gaussedit.cameras.camera import look_at
 from gaussedit.edit import EditEngine
-from gaussedit.edit.rendering import StepRenderer, declares_keyword
+from gaussedit.edit.rendering import StepRenderer
+from gaussedit.protocols import FROZEN_ROWS, renderer_capabilities
 from gaussedit.errors import ConfigError
 from gaussedit.registry import Registry
+from gaussedit.run.interrupts import PhaseTimer
 from gaussedit.render.errors import RenderInputError
 
 PARAMS = ("means", "quats", "scales", "opacities", "colors")
@@ -215,7 +217,7 @@ class NoFrozenRows:
 
 
 class Forwarding:
-    """A wrapper that forwards ``**kwargs``: it does not declare ``frozen_rows``, so it is not given it."""
+    """A wrapper that forwards ``**kwargs``: it declares no capabilities, so it is not given ``frozen_rows``."""
 
     def __init__(self, inner) -> None:
         self.inner, self.kwargs = inner, []
@@ -226,31 +228,33 @@ class Forwarding:
 
 
 def _params_bytes(engine) -> list[bytes]:
-    return [engine.params[k].detach().numpy().tobytes() for k in sorted(engine.params)]
+    return [engine.ctx.params[k].detach().numpy().tobytes() for k in sorted(engine.ctx.params)]
 
 
 def test_renderers_without_frozen_rows_work_in_the_engine(small_scene, tiny_config):
     config = tiny_config("edit.p_local=0.3", iterations=4)
     reference = EditEngine(small_scene.gaussians, config)
     for i in range(4):
-        reference.iteration(i)
-    assert declares_keyword(reference.renderer.rasterize, "frozen_rows")
+        reference.optimize.iteration(i)
+    assert FROZEN_ROWS in renderer_capabilities(reference.ctx.renderer)
     for wrapper in (NoFrozenRows, Forwarding):
         engine = EditEngine(small_scene.gaussians, config)
-        engine.renderer = wrapped = wrapper(engine.renderer)
-        assert engine.renders.capabilities() == (False, False)
+        engine.ctx.renderer = wrapped = wrapper(engine.ctx.renderer)
+        assert engine.ctx.renders.capabilities() == (False, False)
         for i in range(4):
-            engine.iteration(i)
+            engine.optimize.iteration(i)
         assert _params_bytes(engine) == _params_bytes(reference), wrapper.__name__
     assert all("frozen_rows" not in kw for kw in wrapped.kwargs)
-    assert "global" in reference.loss_curve["mode"]
+    assert "global" in reference.ctx.loss_curve["mode"]
 
 
 class Spy:
-    """Wraps the engine's renderer and records the calls of the fused path."""
+    """Wraps the engine's renderer and records the calls of the fused path (it declares the inner renderer's
+    capabilities, as a wrapper that wants them must)."""
 
     def __init__(self, inner) -> None:
         self.inner, self.frozen, self.prefix = inner, [], 0
+        self.capabilities = inner.capabilities
 
     def rasterize(self, *args, frozen_rows: int = 0, **kwargs):
         self.frozen.append(frozen_rows)
@@ -268,12 +272,12 @@ def test_mock_edit_has_the_same_bytes_on_both_render_paths(small_scene, tiny_con
     for path in ("separate", "fused"):
         config = tiny_config("edit.p_local=0.3", "edit.checkpoint_every=0", iterations=8)
         engine = EditEngine(small_scene.gaussians, config, out_dir=tmp_path / path)
-        engine.renders.path = path
-        engine.renderer = spy = Spy(engine.renderer)
+        engine.ctx.renders.path = path
+        engine.ctx.renderer = spy = Spy(engine.ctx.renderer)
         engine.run()
         outputs[path] = (tmp_path / path / "edited.ply").read_bytes()
-        n_untouched = len(engine.untouched)
-        modes = engine.loss_curve["mode"]
+        n_untouched = len(engine.ctx.untouched)
+        modes = engine.ctx.loss_curve["mode"]
         if path == "fused":  # every global step shares G_n's projection with its main render
             assert spy.prefix == modes.count("global") > 0
             assert n_untouched in spy.frozen
@@ -284,6 +288,27 @@ def test_mock_edit_has_the_same_bytes_on_both_render_paths(small_scene, tiny_con
 
 def test_render_path_is_checked(small_scene, tiny_config):
     engine = EditEngine(small_scene.gaussians, tiny_config())
-    assert isinstance(engine.renders, StepRenderer) and engine.renders.path == "fused"
+    assert isinstance(engine.ctx.renders, StepRenderer) and engine.ctx.renders.path == "fused"
     with pytest.raises(ConfigError, match="render path"):
-        engine.renders.path = "fast"
+        engine.ctx.renders.path = "fast"
+
+
+def test_capabilities_are_declared_not_guessed():
+    """A renderer gets ``frozen_rows`` and the shared projection only when it declares them; a declared
+    ``prefix_render`` without the method and unknown names do not count, and a ``rasterize`` that merely names the
+    keyword is not enough."""
+    from gaussedit.protocols import PREFIX_RENDER
+
+    class KeywordOnly:
+        def rasterize(self, *args, frozen_rows: int = 0, **kwargs): ...
+
+    class Declared(KeywordOnly):
+        capabilities = frozenset({FROZEN_ROWS, PREFIX_RENDER, "teleport"})
+
+    assert renderer_capabilities(KeywordOnly()) == frozenset()
+    assert renderer_capabilities(Declared()) == {FROZEN_ROWS}  # no rasterize_with_prefix: the flag is void
+    Declared.rasterize_with_prefix = lambda self, *a, **k: None
+    assert renderer_capabilities(Declared()) == {FROZEN_ROWS, PREFIX_RENDER}
+    timer = PhaseTimer()
+    assert StepRenderer(KeywordOnly(), torch.zeros(3), None, timer).capabilities() == (False, False)
+    assert StepRenderer(Declared(), torch.zeros(3), None, timer).capabilities() == (True, True)

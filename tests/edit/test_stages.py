@@ -74,7 +74,7 @@ def test_dropping_refine_by_order_is_refine_off(small_scene, tiny_config) -> Non
 def test_dropping_optimize_leaves_the_initialized_gaussians(small_scene, tiny_config) -> None:
     result = run_edit(small_scene.gaussians, config(tiny_config, 'stages.order=["initialize"]'))
     engine = EditEngine(small_scene.gaussians, config(tiny_config))
-    assert result.edited.equal(engine.edited()) and result.report["iterations"]["local_steps"] == 0
+    assert result.edited.equal(engine.ctx.edited()) and result.report["iterations"]["local_steps"] == 0
 
 
 def test_the_example_stage_passes_the_conformance_kit(registry) -> None:

@@ -138,13 +138,13 @@ def test_each_attribute_moves_by_its_own_learning_rate_in_the_first_adam_step() 
     config = load_edit_config("mock", overrides, roi=small.roi_spec, prompt="a red sphere", seed=0, iterations=2)
     engine = EditEngine(small.gaussians, config)
     with torch.no_grad():
-        engine.params["log_scales"][:, 0] += 0.7  # anisotropic: the rotation matters
-    before = {name: p.detach().clone() for name, p in engine.params.items()}
-    engine.iteration(0)
+        engine.ctx.params["log_scales"][:, 0] += 0.7  # anisotropic: the rotation matters
+    before = {name: p.detach().clone() for name, p in engine.ctx.params.items()}
+    engine.optimize.iteration(0)
     field_rate = {"means": "means", "log_scales": "scales", "quats": "rotations", "opacity_logits": "opacity",
                   "sh_dc": "sh_dc"}  # fmt: skip
     for field, key in field_rate.items():
-        moved = (engine.params[field].detach() - before[field]).abs().double()
+        moved = (engine.ctx.params[field].detach() - before[field]).abs().double()
         # entries got gradients (of the quaternions at identity, y and z: w and a turn about the stretched x
         # axis change nothing)
         assert (moved > 0).float().mean() >= 0.5, field

@@ -242,19 +242,19 @@ def test_the_render_size_sets_the_models_resolution_and_a_mismatch_warns(tiny_ex
             "guidance.model='sd-onnx'", f"guidance.model_params={{path={str(pipe.folder)!r}}}"]  # fmt: skip
     config = load_edit_config("mock", base, roi=scene.roi_spec, prompt="a horse", iterations=1)
     engine = EditEngine(scene.gaussians, config)
-    assert engine.guidance.model.resolution == (32, 32)  # the export says 64: the renders' size wins
-    assert engine.setup_warnings == []
+    assert engine.ctx.guidance.model.resolution == (32, 32)  # the export says 64: the renders' size wins
+    assert engine.ctx.setup_warnings == []
     explicit = load_edit_config(
         "mock", base + ["guidance.model_params.resolution=[64, 64]"], roi=scene.roi_spec, prompt="a horse", iterations=1
     )
     engine = EditEngine(scene.gaussians, explicit)
-    assert engine.guidance.model.resolution == (64, 64)
-    assert len(engine.setup_warnings) == 1 and "4.0x the pixels" in engine.setup_warnings[0]
+    assert engine.ctx.guidance.model.resolution == (64, 64)
+    assert len(engine.ctx.setup_warnings) == 1 and "4.0x the pixels" in engine.ctx.setup_warnings[0]
     assert not [r for r in caplog.records if "are resized to" in r.getMessage()]  # not before the run starts
     with caplog.at_level(logging.WARNING):
-        engine.config.edit.iterations = 0
+        engine.ctx.config.edit.iterations = 0
         engine.run()
-    assert [r.getMessage() for r in caplog.records if "are resized to" in r.getMessage()] == engine.setup_warnings
+    assert [r.getMessage() for r in caplog.records if "are resized to" in r.getMessage()] == engine.ctx.setup_warnings
 
 
 def test_auto_stores_the_last_images_the_budget_holds_and_checkpoints_the_others(tiny_export, monkeypatch) -> None:
