@@ -50,7 +50,7 @@ class Mutant:
 
 BACKWARD = "plugins/gaussedit-cpu/gaussedit_cpu/backward.py"
 TILE_MATH = "plugins/gaussedit-cpu/gaussedit_cpu/tile_math.py"
-SIMD = "plugins/gaussedit-cpu/gaussedit_cpu/simd.py"
+SIMD_LANES = "plugins/gaussedit-cpu/gaussedit_cpu/simd_lanes.py"
 ELEMENTWISE = "plugins/gaussedit-onnx/gaussedit_onnx/ops/elementwise.py"
 NODE_TESTS = "tests/onnx/test_node_conformance.py"
 BWD_TERMS = "        v_s, v_al = _grad_terms(st, q, vis, m, ok, ra, t_now, fac, simd.fma(c2, g2, simd.fma(c1, g1, c0 * g0)))\n"
@@ -102,7 +102,7 @@ MUTANTS = (
     Mutant("bwd-sum-last-row", "backward gradient sums skip the last row of a block", BACKWARD,
            ((BWD_TERMS, BWD_TERMS + "        if todo == 0:\n            break\n"),),
            (CPU_VS_TORCH,)),
-    Mutant("bwd-sum-lane", "backward gradient sums count one lane of each pair twice and the other never", SIMD,
+    Mutant("bwd-sum-lane", "backward gradient sums count one lane of each pair twice and the other never", SIMD_LANES,
            (("odd = builder.shuffle_vector(both, both, ir.Constant(i32x8, list(range(1, 16, 2))))",
              "odd = builder.shuffle_vector(both, both, ir.Constant(i32x8, list(range(0, 16, 2))))"),),
            (CPU_VS_TORCH,)),
@@ -175,10 +175,10 @@ MUTANTS = (
            (('    "log_scales": "scales",\n    "quats": "rotations",\n', '    "log_scales": "rotations",\n    "quats": "scales",\n'),),
            (FORMULAS,)),
     Mutant("batch-fingerprint-ignores-threads", "a batch job's fingerprint leaves out its thread count",
-           "gaussedit/batch/jobs.py",
+           "gaussedit/batch/checks.py",
            (('        "threads": job.threads,\n    }\n', '    }\n'),), ("tests/batch/test_batch_fingerprint.py",)),
     Mutant("batch-fingerprint-concept-path", "a batch job's fingerprint hashes the concept file's path, not its bytes",
-           "gaussedit/batch/jobs.py",
+           "gaussedit/batch/checks.py",
            (('payload["concept_sha256"] = hashlib.sha256(job.concept.read_bytes()).hexdigest()',
              'payload["concept_sha256"] = hashlib.sha256(str(job.concept).encode()).hexdigest()'),),
            ("tests/batch/test_batch_fingerprint.py",)),
@@ -200,7 +200,15 @@ MUTANTS = (
            (("        for index, name in enumerate(order):\n", "        for index, name in reversed(list(enumerate(order))):\n"),),
            ("tests/edit/test_stages.py",)),
     Mutant("stage-resume-restarts", "a resumed plugin stage starts again from its first step", "gaussedit/edit/engine.py",
-           (("            stage.restore(self.pending_stage[1])\n", "            pass\n"),), ("tests/edit/test_stages.py",)),
+           (("            stage.restore(pending[1])\n", "            pass\n"),), ("tests/edit/test_stages.py",)),
+    Mutant("resume-drops-adam-state", "a resumed run starts Adam afresh instead of from the checkpoint's moments",
+           "gaussedit/edit/resume.py",
+           (("    load_adam_state(ctx.optimizer, data.optimizer)\n", "    pass\n"),), ("tests/e2e/test_resume.py",)),
+    Mutant("optimize-skips-the-first-resumed-step", "the SDS stage resumes one iteration after the checkpoint's",
+           "gaussedit/edit/optimize.py",
+           (("            for i in range(ctx.step, cfg.iterations):\n",
+             "            for i in range(ctx.step + (ctx.resumed_from is not None), cfg.iterations):\n"),),
+           ("tests/e2e/test_resume.py",)),
 )
 
 

@@ -20,7 +20,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from gaussedit.batch.jobs import CheckedJob, Job, JobsFileError, Resources, check_jobs, load_jobs
+from gaussedit.batch.checks import CheckedJob, check_jobs
+from gaussedit.batch.jobs import Job, JobsFileError, Resources, load_jobs
 from gaussedit.batch.runner import (
     FolderState,
     JobBusy,

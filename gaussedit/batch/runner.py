@@ -3,7 +3,7 @@
 A job's run folder is ``DIR/jobs/<name>/``: the edit's own outputs (``edited.ply``, ``before.png``, ``after.png``,
 ``report.json``, ``checkpoints/``) plus
 
-* ``job.json``: the job as the batch ran it and its fingerprint (:func:`gaussedit.batch.jobs.job_fingerprint`),
+* ``job.json``: the job as the batch ran it and its fingerprint (:func:`gaussedit.batch.checks.job_fingerprint`),
   written by the batch before the job first starts;
 * ``worker.pid``: the process id (and host) of the process running, or last running, the job;
 * ``attempts.log``: one line per process start of the job (so retries after a lost worker can be counted);

@@ -19,7 +19,7 @@ from pathlib import Path
 import torch
 
 from gaussedit.errors import SceneFormatError, SceneValidationError
-from gaussedit.io import compressed_ply, ply, sog, splat, spz, training_output
+from gaussedit.io import compressed_ply, ply, sog, splat, spz, spz_write, training_output
 from gaussedit.io._common import (
     PathLike,
     check_input_file,
@@ -44,7 +44,7 @@ _READERS = {
     "spz": spz.read_spz,
     "sog": sog.read_sog,
 }
-_WRITERS = {"ply": ply.write_ply, "splat": splat.write_splat, "spz": spz.write_spz}
+_WRITERS = {"ply": ply.write_ply, "splat": splat.write_splat, "spz": spz_write.write_spz}
 
 
 def detect_format(path: PathLike) -> str:

@@ -8,10 +8,9 @@ message and exits with :data:`EXIT_PLUGIN_FAILURE` (1); ``--debug`` shows the pl
 from __future__ import annotations
 
 from types import TracebackType
-from typing import TYPE_CHECKING, Iterable, Iterator
+from typing import Iterable, Iterator
 
-if TYPE_CHECKING:
-    from gaussedit.registry.registry import PluginInfo
+from gaussedit.registry.spec import PluginInfo
 
 EXIT_PLUGIN_FAILURE = 1
 """Exit code of a run stopped by a plugin (hook or component) that raised."""

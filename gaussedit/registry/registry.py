@@ -11,7 +11,6 @@ from __future__ import annotations
 import difflib
 import json
 import logging
-from dataclasses import dataclass
 from importlib import metadata
 from typing import Any, Iterable, Mapping
 
@@ -20,38 +19,11 @@ import pluggy
 from gaussedit.config.validate import config_to_dict, validate_dataclass
 from gaussedit.errors import GaussEditError, PluginError
 from gaussedit.registry import failures, hookspecs
-from gaussedit.registry.spec import HOOKS_GROUP, KINDS, SHARED_KINDS, BuildContext, ComponentSpec
+from gaussedit.registry.spec import HOOKS_GROUP, KINDS, SHARED_KINDS, BuildContext, ComponentSpec, PluginInfo
 
 logger = logging.getLogger(__name__)
 
 _GROUP_TO_KIND = {group: kind for kind, group in KINDS.items()}
-
-
-@dataclass
-class PluginInfo:
-    """One entry point, as ``gaussedit plugins`` lists it.
-
-    Attributes:
-        kind: component kind ("renderer", ...) or "hooks".
-        name: the entry-point name, used in pipeline configs.
-        target: the ``module:attribute`` the entry point names.
-        distribution, version: the installed distribution that declares it (None if unknown).
-        description: the spec's one-line description ("" until loaded or when broken).
-        status: "ok", or "broken" when importing or validating it failed.
-        error: one line saying why it is broken.
-    """
-
-    kind: str
-    name: str
-    target: str
-    distribution: str | None
-    version: str | None
-    description: str = ""
-    status: str = "unloaded"
-    error: str | None = None
-
-    def as_dict(self) -> dict[str, Any]:
-        return dict(self.__dict__)
 
 
 class Registry:

@@ -95,3 +95,30 @@ class ComponentSpec(Generic[C]):
 @dataclass
 class EmptyConfig:
     """Config of a component that takes no parameters."""
+
+
+@dataclass
+class PluginInfo:
+    """One entry point, as ``gaussedit plugins`` lists it.
+
+    Attributes:
+        kind: component kind ("renderer", ...) or "hooks".
+        name: the entry-point name, used in pipeline configs.
+        target: the ``module:attribute`` the entry point names.
+        distribution, version: the installed distribution that declares it (None if unknown).
+        description: the spec's one-line description ("" until loaded or when broken).
+        status: "ok", or "broken" when importing or validating it failed.
+        error: one line saying why it is broken.
+    """
+
+    kind: str
+    name: str
+    target: str
+    distribution: str | None
+    version: str | None
+    description: str = ""
+    status: str = "unloaded"
+    error: str | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)

@@ -8,7 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from gaussedit.batch.jobs import Job, Resources, job_fingerprint
+from gaussedit.batch.checks import job_fingerprint
+from gaussedit.batch.jobs import Job, Resources
 
 
 @pytest.fixture()

@@ -39,7 +39,7 @@ from mutation_fuzz import fuzz_load
 
 from gaussedit.cli.main import main
 from gaussedit.errors import SceneFormatError, SceneValidationError
-from gaussedit.io import detect_format, load_scene, save_scene, spz
+from gaussedit.io import detect_format, load_scene, save_scene, spz, spz_write
 from gaussedit.scene import Gaussians
 
 SPLAT_TRANSFORM = "@playcanvas/splat-transform@3.7.0"
@@ -331,7 +331,7 @@ def _report(label: str, diffs: dict[str, float]) -> None:
 def test_round_trip_is_bit_exact_at_the_quantisation(tmp_path, random_scene, version, degree):
     g = random_scene(n=400, degree=degree, seed=degree)
     a, b = tmp_path / "a.spz", tmp_path / "b.spz"
-    spz.write_spz(g, a, version=version)
+    spz_write.write_spz(g, a, version=version)
     back = spz.read_spz(a)
     assert len(back) == len(g) and back.sh_degree == degree and back.dtype == torch.float32
     # the values read are the decoded quantised values, and writing them again gives the same bytes
@@ -343,7 +343,7 @@ def test_round_trip_is_bit_exact_at_the_quantisation(tmp_path, random_scene, ver
     save_scene(back, b)  # by suffix: version 3
     if version == 3:
         assert b.read_bytes() == a.read_bytes()
-    spz.write_spz(back, b, version=version)
+    spz_write.write_spz(back, b, version=version)
     assert b.read_bytes() == a.read_bytes()
     assert spz.read_spz(b).equal(back)
     assert_within_quantisation(back, g, 12, f"v{version} degree {degree}")
@@ -354,7 +354,7 @@ def test_decode_formulas_from_the_bytes(tmp_path, random_scene):
     0.15, (b - 128) / 128, and the smallest-three layout."""
     g = random_scene(n=64, degree=1, seed=7)
     path = tmp_path / "f.spz"
-    spz.write_spz(g, path, sh1_bits=8, sh_rest_bits=8)
+    spz_write.write_spz(g, path, sh1_bits=8, sh_rest_bits=8)
     raw = gzip.decompress(path.read_bytes())
     magic, version, n, degree, fb, flags, reserved = struct.unpack_from("<IIIBBBB", raw)
     assert (magic, version, n, degree, fb, flags, reserved) == (0x5053474E, 3, 64, 1, 12, 0, 0)
@@ -399,9 +399,9 @@ def test_near_tie_rotations_round_trip(tmp_path):
     g = Gaussians(torch.zeros(n, 3), torch.full((n, 3), -3.0), quats, torch.zeros(n), torch.zeros(n, 3),
                   torch.zeros(n, 0, 3))  # fmt: skip
     a, b = tmp_path / "a.spz", tmp_path / "b.spz"
-    spz.write_spz(g, a)
+    spz_write.write_spz(g, a)
     back = spz.read_spz(a)
-    spz.write_spz(back, b)
+    spz_write.write_spz(back, b)
     assert a.read_bytes() == b.read_bytes()
     err = np.abs(_aligned_unit(back.quats.numpy().astype(np.float64), quats.numpy().astype(np.float64))
                  - _aligned_unit(quats.numpy().astype(np.float64), quats.numpy().astype(np.float64)))  # fmt: skip
@@ -451,14 +451,14 @@ def test_large_scenes_use_fewer_fractional_bits(tmp_path, random_scene):
     g = random_scene(n=50)
     g.means[0] = torch.tensor([5000.0, -3.0, 0.25])
     path = tmp_path / "big.spz"
-    spz.write_spz(g, path)
+    spz_write.write_spz(g, path)
     assert spz.read_spz_packed(path).fractional_bits == 10  # 5000 * 2^10 < 2^23 <= 5000 * 2^11
     back = spz.read_spz(path)
     assert_within_quantisation(back, g, 10, "large scene")
-    spz.write_spz(back, tmp_path / "again.spz")
+    spz_write.write_spz(back, tmp_path / "again.spz")
     assert (tmp_path / "again.spz").read_bytes() == path.read_bytes()
     with pytest.raises(SceneFormatError, match=r"positions reach 5000, beyond the ±2048"):
-        spz.write_spz(g, tmp_path / "x.spz", fractional_bits=12)
+        spz_write.write_spz(g, tmp_path / "x.spz", fractional_bits=12)
     g.means[0, 0] = 1e7
     with pytest.raises(SceneFormatError, match=r"^\S+huge\.spz: cannot write \.spz: positions reach 1e\+07"):
         save_scene(g, tmp_path / "huge.spz")
@@ -469,7 +469,7 @@ def test_rub_coordinate_system(tmp_path, random_scene):
     """``coordinate_system="rub"``: the file holds (x, -y, -z), quats (w, x, -y, -z), SH times the basis signs."""
     g = random_scene(n=100, degree=3, seed=11)
     path = tmp_path / "rub.spz"
-    spz.write_spz(g, path, coordinate_system="rub", sh1_bits=8, sh_rest_bits=8)
+    spz_write.write_spz(g, path, coordinate_system="rub", sh1_bits=8, sh_rest_bits=8)
     raw, rub = spz.read_spz(path, dtype=torch.float64), spz.read_spz(path, coordinate_system="rub", dtype=torch.float64)
     np.testing.assert_array_equal(raw.means.numpy() * [1, -1, -1], rub.means.numpy())
     np.testing.assert_array_equal(raw.quats.numpy() * [1, 1, -1, -1], rub.quats.numpy())
@@ -481,7 +481,7 @@ def test_rub_coordinate_system(tmp_path, random_scene):
 def test_dispatch_suffix_and_content(tmp_path, random_scene):
     g = random_scene(n=20, degree=2)
     save_scene(g, tmp_path / "a.SPZ")
-    spz.write_spz(g, tmp_path / "b.spz", version=4)
+    spz_write.write_spz(g, tmp_path / "b.spz", version=4)
     assert detect_format(tmp_path / "a.SPZ") == "spz"
     assert (tmp_path / "b.spz").read_bytes()[:4] == b"NGSP"
     for name in ("a.SPZ", "b.spz"):
@@ -495,12 +495,12 @@ def test_dispatch_suffix_and_content(tmp_path, random_scene):
 def test_empty_scene_and_extras(tmp_path, random_scene, caplog):
     empty = Gaussians.empty(1)
     for version in (3, 4):
-        spz.write_spz(empty, tmp_path / f"e{version}.spz", version=version)
+        spz_write.write_spz(empty, tmp_path / f"e{version}.spz", version=version)
         back = load_scene(tmp_path / f"e{version}.spz")
         assert len(back) == 0 and back.sh_degree == 1
     g = random_scene(n=5)
     g.extras["tag"] = np.arange(5)
-    spz.write_spz(g, tmp_path / "x.spz")
+    spz_write.write_spz(g, tmp_path / "x.spz")
     assert ".spz cannot store extras tag; dropped" in caplog.text
 
 
@@ -522,7 +522,7 @@ def test_flags_are_reported(tmp_path, caplog):
 # ====================================================================================== malformed files (CLI)
 def _valid(version: int) -> bytes:
     g = Gaussians.from_rgb(torch.rand(20, 3, generator=torch.Generator().manual_seed(0)), torch.rand(20, 3), sh_degree=1)
-    return spz.serialize(spz.pack(g, version=version))
+    return spz_write.serialize(spz_write.pack(g, version=version))
 
 
 def _gz_header(version=3, n=1, degree=0, fb=12, flags=0, body=b"") -> bytes:
@@ -620,7 +620,7 @@ def test_other_tools_read_our_spz(splat_transform, shared_data, tmp_path, folder
     """Our .spz, read back by splat-transform (to .ply) and by Niantic's library: the same values as ours."""
     g = load_scene(_shared(shared_data, folder, name))
     path = tmp_path / f"ours.v{version}.spz"
-    spz.write_spz(g, path, version=version)
+    spz_write.write_spz(g, path, version=version)
     ours = load_scene(path)
     st = _host(load_scene(splat_transform.convert(path, tmp_path / "st.ply")))
     _report(f"{name} v{version}: splat-transform reads ours", assert_same_decode(ours, st, "splat-transform"))
@@ -635,7 +635,7 @@ def test_our_encoder_matches_niantics(splat_transform, shared_data, tmp_path, fo
     may differ by a sign bit on a zero magnitude (we never write -0) or be truncated (near ties), < 1% of rows."""
     g = load_scene(_shared(shared_data, folder, name))
     theirs = spz.read_spz_packed(niantic_encode(splat_transform, g, tmp_path / "niantic.spz", version=3))
-    ours = spz.pack(g)
+    ours = spz_write.pack(g)
     for (field, a), (_, b) in zip(ours.arrays(), theirs.arrays()):
         if field != "rotations":
             np.testing.assert_array_equal(a, b, err_msg=field)
@@ -663,7 +663,7 @@ def test_niantic_rub_conversion_and_version_2(splat_transform, shared_data, tmp_
     assert_same_decode(ours, from_niantic(niantic_decode(splat_transform, rub, tmp_path, "RDF")), "Niantic RDF")
     assert_within_quantisation(ours, g, 12, "rub vs source")
     mine = tmp_path / "mine_rub.spz"
-    spz.write_spz(g, mine, coordinate_system="rub")
+    spz_write.write_spz(g, mine, coordinate_system="rub")
     np.testing.assert_array_equal(spz.read_spz_packed(mine).positions, spz.read_spz_packed(rub).positions)
     v2 = niantic_encode(splat_transform, g, tmp_path / "v2.spz", version=2)
     assert spz.read_spz_packed(v2).version == 2
@@ -695,7 +695,7 @@ def test_gsply_agrees(gsply, shared_data, tmp_path, version):
     """gsply reads our .spz as we do, and we read gsply's .spz as it does."""
     g = load_scene(_shared(shared_data, "scenes", "fruit_drops_sh3.ply"))
     ours_path = tmp_path / "ours.spz"
-    spz.write_spz(g, ours_path, version=version)
+    spz_write.write_spz(g, ours_path, version=version)
     ours = load_scene(ours_path)
     _report(f"gsply reads ours v{version}", assert_same_decode(ours, _from_gsply(gsply.read_spz(ours_path)), "gsply"))
     data = gsply.GSData.from_arrays(

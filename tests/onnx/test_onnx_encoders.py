@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 import torch.nn.functional as F
-from gaussedit_onnx.encoders import (
+from gaussedit_onnx.preprocessing import (
     CLIP_PREPROCESSING,
     DINO_PREPROCESSING,
     Preprocessing,

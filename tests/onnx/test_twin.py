@@ -27,7 +27,8 @@ from onnx import numpy_helper
 from gaussedit.errors import ConfigError
 import gaussedit_onnx.twin as twin_module
 from gaussedit_onnx.ops import OPS
-from gaussedit_onnx.twin import OnnxTwin, TwinMismatchError, TwinUnsupportedError, check_twin, relative_difference
+from gaussedit_onnx.twin import OnnxTwin, TwinMismatchError, TwinUnsupportedError, relative_difference
+from gaussedit_onnx.twin_check import check_twin
 
 INT64_MAX = np.iinfo(np.int64).max
 

@@ -14,7 +14,8 @@ from torch import nn
 from gaussedit_onnx.export import export_module
 from gaussedit_onnx.fusion import _group_norm
 from gaussedit_onnx.ops import OPS, OnnxNode, OpContext
-from gaussedit_onnx.twin import OnnxTwin, check_twin
+from gaussedit_onnx.twin import OnnxTwin
+from gaussedit_onnx.twin_check import check_twin
 
 
 class Block(nn.Module):

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from gaussedit_cpu import simd
+from gaussedit_cpu import simd, simd_lanes
 from gaussedit_cpu.tile_math import (
     ALPHA_MAX,
     ALPHA_MIN,
@@ -118,7 +118,7 @@ def _bwd_tile(
         grad = g - cam_lo >= frozen
         fi = F32(i - start)
         # rows with a pixel whose last contribution is this Gaussian or one behind it
-        todo = simd.mask_bits(row_last_v >= fi) & np.int64(row_masks[i])
+        todo = simd_lanes.mask_bits(row_last_v >= fi) & np.int64(row_masks[i])
         if todo == 0:
             if grad:
                 for k in range(k_dims):
@@ -136,7 +136,7 @@ def _bwd_tile(
         bdx = b * dx
         if not grad:  # frozen: only the transmittance and the colour behind, for the Gaussians in front
             while todo != 0:
-                r = simd.trailing_zeros(todo)
+                r = simd_lanes.trailing_zeros(todo)
                 todo &= todo - 1
                 q = r * WIDTH
                 fac = _pass_a(st, q, fi, my - _row_y(y0, r), adx2, bdx, c, op)[5]
@@ -159,17 +159,17 @@ def _bwd_tile(
         l_c = s2 * NEG_HALF
         si = slot_of[i]
         if rgb:
-            simd.store_lane_sums8(flat_slots, si * k_dims, l_mx, l_my, l_a, l_b, l_c, s_op, sums[4], sums[5])
-            slots[si, 8] = simd.lane_sum(sums[6])
+            simd_lanes.store_lane_sums8(flat_slots, si * k_dims, l_mx, l_my, l_a, l_b, l_c, s_op, sums[4], sums[5])
+            slots[si, 8] = simd_lanes.lane_sum(sums[6])
         else:
-            slots[si, 0] = simd.lane_sum(l_mx)
-            slots[si, 1] = simd.lane_sum(l_my)
-            slots[si, 2] = simd.lane_sum(l_a)
-            slots[si, 3] = simd.lane_sum(l_b)
-            slots[si, 4] = simd.lane_sum(l_c)
-            slots[si, 5] = simd.lane_sum(s_op)
+            slots[si, 0] = simd_lanes.lane_sum(l_mx)
+            slots[si, 1] = simd_lanes.lane_sum(l_my)
+            slots[si, 2] = simd_lanes.lane_sum(l_a)
+            slots[si, 3] = simd_lanes.lane_sum(l_b)
+            slots[si, 4] = simd_lanes.lane_sum(l_c)
+            slots[si, 5] = simd_lanes.lane_sum(s_op)
             for k in range(n_dims):
-                slots[si, 6 + k] = simd.lane_sum(simd.load(st, acc_col + k * WIDTH))
+                slots[si, 6 + k] = simd_lanes.lane_sum(simd.load(st, acc_col + k * WIDTH))
 
 
 @njit(cache=True, inline="always")
@@ -197,7 +197,7 @@ def _grad_rows_rgb(st, todo, fi, y0, my, adx2, bdx, c, op, colors, g):
     c2 = colors[g, 2]
     s0 = s1 = s2 = s_op = s_c0 = s_c1 = s_c2 = simd.splat(ZERO)
     while todo != 0:
-        r = simd.trailing_zeros(todo)
+        r = simd_lanes.trailing_zeros(todo)
         todo &= todo - 1
         q = r * WIDTH
         dy = my - _row_y(y0, r)
@@ -222,7 +222,7 @@ def _grad_rows(st, todo, fi, y0, my, adx2, bdx, c, op, colors, g, acc_col):
     ``acc_col`` (one per channel); returns (s0, s1, s2, s_op)."""
     s0 = s1 = s2 = s_op = simd.splat(ZERO)
     while todo != 0:
-        r = simd.trailing_zeros(todo)
+        r = simd_lanes.trailing_zeros(todo)
         todo &= todo - 1
         q = r * WIDTH
         dy = my - _row_y(y0, r)
@@ -273,7 +273,7 @@ def rasterize_bwd(
     colour behind each Gaussian is accumulated on the way (here only its dot product with d loss / d colour,
     which is all the gradient needs). Pass A (alphas, skip decisions, transmittance) is the forward's
     arithmetic. The gradient terms are added row after row as 16-lane values and each slot is the sum of the
-    lanes in a fixed order (:func:`simd.lane_sum`). Rows where every pixel's last contribution lies in front
+    lanes in a fixed order (:func:`simd_lanes.lane_sum`). Rows where every pixel's last contribution lies in front
     of the Gaussian are skipped.
 
     Frozen rows: a Gaussian whose camera-local index ``flat id - camera * n_per_cam`` is below ``frozen`` needs

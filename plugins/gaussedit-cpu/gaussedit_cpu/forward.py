@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from gaussedit_cpu import simd
+from gaussedit_cpu import simd, simd_lanes
 from gaussedit_cpu.tile_math import (
     ALPHA_MIN,
     F32,
@@ -100,7 +100,7 @@ def _fwd_update(st, q, bits, power, alpha, fi, c0, c1, c2, colors, g, rgb, track
     t_now = simd.load(st, FW_T + q)
     keep = ONE - alpha
     t_next = t_now * keep
-    ok = simd.bits_mask(bits) & (power >= ZERO) & (alpha >= ALPHA_MIN)
+    ok = simd_lanes.bits_mask(bits) & (power >= ZERO) & (alpha >= ALPHA_MIN)
     use = ok & (t_next > T_STOP)
     w = simd.where(use, alpha * t_now, ZERO)
     # T <- t_next where used, written as exact arithmetic (t_now * 1 is t_now) and a full-row store: a select of
@@ -117,7 +117,7 @@ def _fwd_update(st, q, bits, power, alpha, fi, c0, c1, c2, colors, g, rgb, track
         for k in range(colors.shape[1]):
             acc = FW_ACC + k * LANES + q
             simd.store(st, acc, simd.fma(w, colors[g, k], simd.load(st, acc)))
-    return bits & simd.mask_bits(use | ~ok)  # a pixel stops at the Gaussian that would take T to <= 1e-4
+    return bits & simd_lanes.mask_bits(use | ~ok)  # a pixel stops at the Gaussian that would take T to <= 1e-4
 
 
 @njit(cache=True, inline="always")
@@ -177,7 +177,7 @@ def _fwd_tile(
         adx2 = a * dx * dx
         bdx = b * dx
         while todo != 0:
-            r = simd.trailing_zeros(todo)
+            r = simd_lanes.trailing_zeros(todo)
             todo &= todo - 1
             power, _, _, alpha = _alpha(adx2, bdx, c, op, my - _row_y(y0, r))
             q = r * WIDTH

@@ -32,7 +32,7 @@ fast-math flag: no reassociation, no contraction into FMA left to the compiler, 
 Where a multiply-add is wanted it is written as an explicit :func:`gaussedit_cpu.simd.fma` (``llvm.fma``, one
 IEEE rounding, the same bits on every target). The row values' operations are single IEEE instructions
 (:mod:`gaussedit_cpu.simd`), the sums over a slot's rows run row after row, and its 16 lanes are added in one
-fixed tree (:func:`gaussedit_cpu.simd.lane_sum`). The parallel loops have no cross-iteration reduction (a
+fixed tree (:func:`gaussedit_cpu.simd_lanes.lane_sum`). The parallel loops have no cross-iteration reduction (a
 tile, or a Gaussian in the projection and the reduction, belongs to one iteration), so neither the thread
 count nor the schedule changes a result. This matters because numba compiles a called ``@njit`` function
 twice: once on its own, and once more as a copy linked into each caller's LLVM module and optimised again with

@@ -18,7 +18,7 @@ from numba import njit, prange
 from torch import Tensor
 
 from gaussedit.render.projection import ALPHA_THRESHOLD, FOV_CLAMP, MAX_EXTENT, MAX_RADIUS, Projection
-from gaussedit_cpu import simd
+from gaussedit_cpu import simd, simd_lanes
 from gaussedit_cpu.simd import WIDTH
 from gaussedit_cpu.threads import GAUSSIAN_CHUNK, numba_threads
 
@@ -209,9 +209,9 @@ def _fwd_block(
     n_cams = viewmats.shape[0]
     n = means.shape[0]
     if g0 + WIDTH <= n:
-        q = simd.load_cols(quats, g0, 4)
-        sc = simd.load_cols(scales, g0, 3)
-        p = simd.load_cols(means, g0, 3)
+        q = simd_lanes.load_cols(quats, g0, 4)
+        sc = simd_lanes.load_cols(scales, g0, 3)
+        p = simd_lanes.load_cols(means, g0, 3)
         qw, qx, qy, qz, _ = _normalized(q[0], q[1], q[2], q[3])
         cov = _world_covar(_rotmat(qw, qx, qy, qz), sc[0], sc[1], sc[2])
         ext = np.empty(WIDTH, dtype=np.float32)
@@ -224,11 +224,11 @@ def _fwd_block(
                 _fov_limits(Ks[cam], width, height), width, height, eps2d, near, far,
             )  # fmt: skip
             simd.store(depths[cam], g0, mz)
-            simd.store_cols(means2d[cam], g0, (simd.where(keep, u, ZERO), simd.where(keep, v, ZERO)))
-            simd.store_cols(
+            simd_lanes.store_cols(means2d[cam], g0, (simd.where(keep, u, ZERO), simd.where(keep, v, ZERO)))
+            simd_lanes.store_cols(
                 conics[cam], g0, (simd.where(keep, ca, ZERO), simd.where(keep, cb, ZERO), simd.where(keep, cc, ZERO))
             )  # fmt: skip
-            simd.store_cols(radii[cam], g0, (simd.where(keep, rx, ZERO), simd.where(keep, ry, ZERO)))
+            simd_lanes.store_cols(radii[cam], g0, (simd.where(keep, rx, ZERO), simd.where(keep, ry, ZERO)))
         return
     for g in range(g0, n):
         qw, qx, qy, qz, _ = _normalized(quats[g, 0], quats[g, 1], quats[g, 2], quats[g, 3])
@@ -403,23 +403,23 @@ def _bwd_block(
     if g0 + WIDTH <= n:
         if g0 + WIDTH <= frozen:
             zero = simd.splat(ZERO)
-            simd.store_cols(v_means, g0, (zero, zero, zero))
-            simd.store_cols(v_scales, g0, (zero, zero, zero))
-            simd.store_cols(v_quats, g0, (zero, zero, zero, zero))
+            simd_lanes.store_cols(v_means, g0, (zero, zero, zero))
+            simd_lanes.store_cols(v_scales, g0, (zero, zero, zero))
+            simd_lanes.store_cols(v_quats, g0, (zero, zero, zero, zero))
             return
-        q = simd.load_cols(quats, g0, 4)
-        sc = simd.load_cols(scales, g0, 3)
-        p = simd.load_cols(means, g0, 3)
+        q = simd_lanes.load_cols(quats, g0, 4)
+        sc = simd_lanes.load_cols(scales, g0, 3)
+        p = simd_lanes.load_cols(means, g0, 3)
         qw, qx, qy, qz, qinv = _normalized(q[0], q[1], q[2], q[3])
         rot = _rotmat(qw, qx, qy, qz)
         cov = _world_covar(rot, sc[0], sc[1], sc[2])
         zero = simd.splat(ZERO)
         acc = (zero, zero, zero, zero, zero, zero, zero, zero, zero)
         for cam in range(n_cams):
-            r = simd.load_cols(radii[cam], g0, 2)
-            con = simd.load_cols(conics[cam], g0, 3)
-            vc = simd.load_cols(v_conics[cam], g0, 3)
-            vm2 = simd.load_cols(v_means2d[cam], g0, 2)
+            r = simd_lanes.load_cols(radii[cam], g0, 2)
+            con = simd_lanes.load_cols(conics[cam], g0, 3)
+            vc = simd_lanes.load_cols(v_conics[cam], g0, 3)
+            vm2 = simd_lanes.load_cols(v_means2d[cam], g0, 2)
             acc = _vjp_pair(
                 cov, p[0], p[1], p[2], viewmats[cam], _fov_limits(Ks[cam], width, height),
                 (r[0] <= ZERO) & (r[1] <= ZERO), con[0], con[1], con[2], vc[0], vc[1], vc[2], vm2[0], vm2[1],
@@ -427,11 +427,11 @@ def _bwd_block(
             )  # fmt: skip
         vmean, vscale, vquat = _vjp_gaussian(rot, sc[0], sc[1], sc[2], qw, qx, qy, qz, qinv, acc)
         live = simd.lane_index() + F32(g0) >= F32(frozen)  # the first frozen rows get zeros
-        simd.store_cols(v_means, g0, (simd.where(live, vmean[0], ZERO), simd.where(live, vmean[1], ZERO),
+        simd_lanes.store_cols(v_means, g0, (simd.where(live, vmean[0], ZERO), simd.where(live, vmean[1], ZERO),
                                       simd.where(live, vmean[2], ZERO)))  # fmt: skip
-        simd.store_cols(v_scales, g0, (simd.where(live, vscale[0], ZERO), simd.where(live, vscale[1], ZERO),
+        simd_lanes.store_cols(v_scales, g0, (simd.where(live, vscale[0], ZERO), simd.where(live, vscale[1], ZERO),
                                        simd.where(live, vscale[2], ZERO)))  # fmt: skip
-        simd.store_cols(v_quats, g0, (simd.where(live, vquat[0], ZERO), simd.where(live, vquat[1], ZERO),
+        simd_lanes.store_cols(v_quats, g0, (simd.where(live, vquat[0], ZERO), simd.where(live, vquat[1], ZERO),
                                       simd.where(live, vquat[2], ZERO), simd.where(live, vquat[3], ZERO)))  # fmt: skip
     else:
         for g in range(g0, n):

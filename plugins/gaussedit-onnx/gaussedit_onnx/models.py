@@ -352,7 +352,8 @@ def build_codec(
             lambda x: posterior_mean(ort_encoder(x), holds), decoder, config.decoded_target_step
         )
         return ModuleCodec(mean, decoder, scaling=scaling, encoder_output="mean")
-    from gaussedit_onnx.twin import OnnxTwin, check_twin
+    from gaussedit_onnx.twin import OnnxTwin
+    from gaussedit_onnx.twin_check import check_twin
 
     twin = OnnxTwin(graph, name=label).to(device)
     if config.verify_twin:
