@@ -41,8 +41,6 @@ def held_out_cameras(engine: EditEngine, size: int = 64):
 @torch.no_grad()
 def figures(engine: EditEngine) -> dict[str, float]:
     """Scene PSNR, object IoU and floater share of the engine's current G_e on held-out views."""
-    from gaussedit.edit.engine import _activate
-
     model = engine.ctx.guidance.model
     prompt = engine.ctx.prompts.local.text
     scene, edited = engine.ctx.scene(), engine.ctx.edited()
@@ -55,7 +53,7 @@ def figures(engine: EditEngine) -> dict[str, float]:
         mse.append(((renders - target) ** 2).mean())
         local = dict(engine.ctx.roi_tensors, background_color=torch.zeros(3))
         _, target_alpha = model.denoiser.render_target(codes, cams, local)
-        _, alphas = engine.ctx.rasterize([_activate(edited)], cams)
+        _, alphas = engine.ctx.rasterize([edited.render_inputs()], cams)
         ious.append(iou(alphas[..., 0] > 0.5, target_alpha[..., 0] > 0.5))
     radius = float(engine.ctx.roi.half_extents.min())
     distance = (edited.means - engine.ctx.roi.center.float()).norm(dim=1)

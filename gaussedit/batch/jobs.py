@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-import json
 import math
 import re
 from collections.abc import Mapping
@@ -43,14 +42,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from gaussedit.config import parse_override, parse_toml, validate_dataclass
+from gaussedit.config import parse_override, parse_toml, toml_value, validate_dataclass
+from gaussedit.edit.request import DEFAULT_CONCEPT_STEPS
 from gaussedit.errors import ConfigError
 from gaussedit.text_files import read_text_file
 
 JOB_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._=+,-]*$")
 MAX_NAME_LENGTH = 200
 DEFAULT_THREADS = 1
-DEFAULT_CONCEPT_STEPS = 250
 _NAME_UNSAFE = re.compile(r"[^A-Za-z0-9._=+,-]+")
 _MEMORY_RE = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*([KMGT]i?B|B)?\s*$", re.IGNORECASE)
 _MEMORY_UNITS = {
@@ -386,23 +385,6 @@ def _check_toml_value(value: Any, where: str) -> None:
             _check_toml_value(item, where)
     elif not isinstance(value, (str, int, float, bool)):
         raise JobsFileError(f"{where}: {value!r} is not a number, string, boolean, list or table")
-
-
-def toml_value(value: Any) -> str:
-    """``value`` written as a TOML value, the right-hand side of a ``--set`` override."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        return repr(value)
-    if isinstance(value, str):
-        return json.dumps(value)  # a TOML basic string (the escapes JSON writes are TOML's)
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(toml_value(v) for v in value) + "]"
-    if isinstance(value, Mapping):
-        return "{" + ", ".join(f"{json.dumps(str(k))} = {toml_value(v)}" for k, v in value.items()) + "}"
-    raise ConfigError(f"cannot write {value!r} as a TOML value")
 
 
 def _path(value: str, base: Path) -> Path:

@@ -415,14 +415,8 @@ def _resumable(run_dir: Path, label: str) -> bool:
 
 
 def _image_prompt(spec: JobSpec) -> list[str]:
-    """Overrides using the concept learned from the job's image (cached in ``DIR/concepts/``)."""
-    from gaussedit.batch.jobs import toml_value
-    from gaussedit.concepts.cache import learn_cached
-    from gaussedit.concepts.learn import LearnConfig
-    from gaussedit.edit.concept_setup import primary_model
+    """Overrides using the concept learned from the job's image (the concept stage, cached in ``DIR/concepts/``)."""
+    from gaussedit.edit.request import concept_stage
 
-    model = primary_model(spec.pipeline, list(spec.overrides))
-    path = learn_cached(
-        model, spec.image, spec.category or "", LearnConfig(steps=spec.concept_steps), root=Path(spec.batch_dir)
-    )
-    return [f"concept.path={toml_value(str(path))}", f"prompt.category={toml_value(spec.category or '')}"]
+    return concept_stage(spec.pipeline, spec.overrides, spec.image, spec.category or "", steps=spec.concept_steps,
+                         root=Path(spec.batch_dir))  # fmt: skip

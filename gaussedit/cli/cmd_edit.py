@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+from gaussedit.edit.request import DEFAULT_CONCEPT_STEPS
 from gaussedit.errors import GaussEditError
 from gaussedit.scene.up_axis import UP_CHOICES
 
@@ -60,7 +61,8 @@ def _register_edit(sub: argparse._SubParsersAction) -> None:
         "pipeline's model, cached, then edit with it; needs --category, the prompt names it as prompt.concept_token",
     )  # fmt: skip
     p.add_argument("--category", metavar="WORD", help='category word of the image prompt, e.g. "horse"')
-    p.add_argument("--concept-steps", type=int, default=250, metavar="N", help="learning steps for --image (250)")
+    p.add_argument("--concept-steps", type=int, default=DEFAULT_CONCEPT_STEPS, metavar="N",
+                   help=f"learning steps for --image ({DEFAULT_CONCEPT_STEPS})")
     p.add_argument(
         "--resume", metavar="DIR",
         help="continue the run in DIR from its newest good checkpoint (a damaged newer one is renamed *.damaged, "
@@ -104,74 +106,28 @@ def _interrupted(command: str, exc: BaseException) -> int:
 
 
 def run_edit_command(args: argparse.Namespace) -> int:
-    from gaussedit.edit import EditInterrupted, load_edit_config, run_edit
-    from gaussedit.edit.scene_setup import prepare_edit_scene
+    """Parse the flags into an :class:`~gaussedit.edit.request.EditRequest` and hand it over."""
+    from gaussedit.edit import EditInterrupted
+    from gaussedit.edit.request import EditRequest, run_request
 
-    quiet = bool(getattr(args, "quiet", False))
-    if args.resume:
-        not_hooks = [item for item in args.overrides if not item.strip().startswith("hooks.")]
-        conflicting = [
-            flag for flag, value in (("--config", args.config), ("--roi", args.roi), ("--prompt", args.prompt),
-                                     ("--seed", args.seed), ("--set", not_hooks), ("--force", args.force),
-                                     ("--image", args.image), ("--category", args.category), ("--up", args.up))
-            if value
-        ]  # fmt: skip
-        if conflicting:
-            raise GaussEditError(
-                f"--resume continues a run with its stored pipeline; drop {', '.join(conflicting)} "
-                "(only SCENE, --iterations, --out and --set hooks.* may be given)"
-            )
-        config = None
-        if args.iterations is not None or args.overrides:
-            config = _resume_config(Path(args.resume), args.iterations, args.overrides)
-        try:
-            result = run_edit(
-                args.scene, config, out_dir=args.out, resume=args.resume, progress=not quiet,
-                scene_path=args.scene,
-            )  # fmt: skip
-        except EditInterrupted as exc:
-            return _interrupted("edit", exc)
-    else:
-        needed = (("SCENE", args.scene), ("--config", args.config)) + (() if args.plan else (("--out", args.out),))
-        missing = [flag for flag, value in needed if not value]
-        if missing:
-            raise GaussEditError(
-                f"missing {', '.join(missing)}: usage is gaussedit edit SCENE --config PIPELINE --roi SPEC "
-                "--prompt TEXT --out DIR (or gaussedit edit --resume DIR)"
-            )
-        overrides = list(args.overrides)
-        if args.image or args.category:
-            overrides += _image_prompt(args, quiet)
-        scene = prepare_edit_scene(args.scene, args.config, overrides, args.up)  # up axis, cameras (edit/up_axis.py)
-        config = load_edit_config(
-            args.config, overrides + scene.overrides, roi=args.roi, prompt=args.prompt, seed=args.seed,
-            iterations=args.iterations,
-        )  # fmt: skip
-        if args.plan:
-            return _print_plan(config, scene.gaussians)
-        _check_plan(config, scene.gaussians)
-        try:
-            result = run_edit(
-                scene.gaussians, config, out_dir=args.out, progress=not quiet, force=args.force,
-                pipeline_label=args.config, scene_path=scene.file,
-            )  # fmt: skip
-        except EditInterrupted as exc:
-            return _interrupted("edit", exc)
-    _log_done(result)
+    request = EditRequest(
+        scene=args.scene, pipeline=args.config, out=args.out, roi=args.roi, prompt=args.prompt, seed=args.seed,
+        iterations=args.iterations, up=args.up, overrides=list(args.overrides), image=args.image,
+        category=args.category, concept_steps=args.concept_steps, resume=args.resume, force=args.force,
+        plan_only=args.plan, progress=not getattr(args, "quiet", False),
+    )  # fmt: skip
+    try:
+        answer = run_request(request)
+    except EditInterrupted as exc:
+        return _interrupted("edit", exc)
+    if request.plan_only:
+        return _print_plan(answer)
+    _log_done(answer)
     return 0
 
 
-def _plan(config, gaussians, calibrate: bool):
-    from gaussedit.edit.plan import edit_plan
-    from gaussedit.registry import Registry
-
-    return edit_plan(config, Registry(), scene_count=len(gaussians), sh_degree=gaussians.sh_degree,
-                     calibrate=calibrate)  # fmt: skip
-
-
-def _print_plan(config, gaussians) -> int:
+def _print_plan(plan) -> int:
     """``--plan``: the table on stdout; exit 0 when it fits, else one line on stderr and exit 2."""
-    plan = _plan(config, gaussians, calibrate=True)
     print("\n".join(plan.lines()))
     if plan.fits:
         return 0
@@ -182,41 +138,6 @@ def _print_plan(config, gaussians) -> int:
     print(f"gaussedit edit: this edit cannot fit in {plan.available_bytes / 2**30:.1f} GiB; set: "
           + "; ".join(plan.options()[:3]), file=sys.stderr)  # fmt: skip
     return 2
-
-
-def _check_plan(config, gaussians) -> None:
-    """Refuse, before any model is loaded, an edit that cannot fit in the memory this machine has free."""
-    from gaussedit.edit.plan import check_fits
-
-    check_fits(_plan(config, gaussians, calibrate=False))
-
-
-def _image_prompt(args: argparse.Namespace, quiet: bool) -> list[str]:
-    """``--set`` overrides that use the concept learned (or cached) from ``--image`` for ``--category``."""
-    from gaussedit.concepts.cache import learn_cached
-    from gaussedit.concepts.learn import LearnConfig
-    from gaussedit.edit.concept_setup import primary_model
-
-    if not (args.image and args.category):
-        raise GaussEditError("--image and --category go together: pass both (e.g. --image ref.png --category horse)")
-    model = primary_model(args.config, args.overrides)
-    path = learn_cached(model, args.image, args.category, LearnConfig(steps=args.concept_steps), progress=not quiet)
-    return [f"concept.path={str(path)!r}", f"prompt.category={args.category!r}"]
-
-
-def _resume_config(run_dir: Path, iterations: int | None, hook_overrides: list[str] = ()):
-    """The stored config of a run with ``edit.iterations`` replaced (to extend or finish a run) and ``--set
-    hooks.*`` applied (hooks observe a run without changing its result, so they may differ on resume)."""
-    from gaussedit.config import apply_overrides
-    from gaussedit.edit import edit_config_from_dict
-    from gaussedit.run.checkpoint import resume_checkpoint
-
-    _, data = resume_checkpoint(run_dir)  # the checkpoint run_edit will pick (a damaged newest one is set aside)
-    stored = dict(data.state["config"])
-    if iterations is not None:
-        stored["edit"] = dict(stored["edit"], iterations=iterations)
-    stored = apply_overrides(stored, hook_overrides)
-    return edit_config_from_dict(stored, "--resume")
 
 
 def _log_done(result) -> None:

@@ -9,6 +9,7 @@ from gaussedit.config.pipeline import (
     parse_override,
     parse_toml,
     read_pipeline_text,
+    toml_value,
 )
 from gaussedit.config.validate import config_to_dict, validate_dataclass
 
@@ -20,6 +21,7 @@ __all__ = [
     "load_pipeline_mapping",
     "normalize_components",
     "parse_override",
+    "toml_value",
     "parse_toml",
     "read_pipeline_text",
     "validate_dataclass",

@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import time
 from pathlib import Path
+from typing import Any
 
 from gaussedit.edit.config import EditPipelineConfig, edit_config_from_dict, load_edit_config
 from gaussedit.edit.context import EditContext
@@ -53,19 +54,8 @@ class EditEngine:
         stages: the plugin stages of ``[stages] order``, by name.
     """
 
-    def __init__(
-        self,
-        scene: Gaussians,
-        config: EditPipelineConfig,
-        *,
-        registry: Registry | None = None,
-        out_dir: Path | None = None,
-        scene_path: Path | None = None,
-        pipeline_label: str = "config",
-        progress: bool = False,
-    ) -> None:
-        self.ctx = EditContext(scene, config, registry=registry, out_dir=out_dir, scene_path=scene_path,
-                               pipeline_label=pipeline_label, progress=progress)  # fmt: skip
+    def __init__(self, scene: Gaussians, config: EditPipelineConfig, **options: Any) -> None:
+        self.ctx = EditContext(scene, config, **options)  # registry, out_dir, scene_path, pipeline_label, progress
         self.config = config
         self.stages = self.ctx.components.stages
         self.optimize = OptimizeStage(self.ctx)

@@ -30,3 +30,17 @@ def test_ablation_prints_all_rows_and_resumes(tmp_path: Path) -> None:
     second = subprocess.run(args, capture_output=True, text=True, timeout=600)
     assert second.returncode == 0, second.stderr
     assert second.stdout == first.stdout  # rows read back from their reports: same table
+
+
+@pytest.mark.slow
+def test_the_local_global_ablation_example_prints_both_rows() -> None:
+    """examples/ablation_local_global.py (the engine's context used from outside) runs and prints its figures."""
+    script = SCRIPT.parent / "ablation_local_global.py"
+    done = subprocess.run([sys.executable, str(script), "--iterations", "6"], capture_output=True, text=True,
+                          timeout=600)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    rows = done.stdout.splitlines()[1:]
+    assert [row[:22].strip() for row in rows] == ["local-only (p = 1)", "adaptive (p = 0.5)"]
+    for row in rows:
+        psnr, iou, share, seconds = (float(v) for v in row[22:].split())
+        assert psnr > 0 and 0.0 <= iou <= 1.0 and 0.0 <= share <= 1.0 and seconds > 0
