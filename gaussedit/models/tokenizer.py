@@ -22,6 +22,7 @@ import torch
 from torch import Tensor
 
 from gaussedit.errors import ConfigError
+from gaussedit.models.fast_tokenizer import FastTokenizer
 from gaussedit.models.files import read_json_object
 from gaussedit.text_files import read_text_file
 
@@ -103,13 +104,13 @@ class ClipTokenizer:
     """A ready CLIP tokenizer: text -> (B, max_length) int64 ids.
 
     Attributes:
-        tokenizer: the ``tokenizers.Tokenizer`` (truncation and padding enabled).
+        tokenizer: the :class:`~gaussedit.models.fast_tokenizer.FastTokenizer` (truncation and padding set).
         max_length: sequence length of every encoding (77 for SD).
         pad_token, bos_token, eos_token: the special tokens; ``pad_id`` etc. are their ids.
         folder: where the files came from.
     """
 
-    tokenizer: Any
+    tokenizer: FastTokenizer
     max_length: int
     pad_token: str
     bos_token: str
@@ -131,7 +132,7 @@ class ClipTokenizer:
     @property
     def vocab_size(self) -> int:
         """Ids run from 0 to vocab_size − 1 (added tokens included)."""
-        return int(self.tokenizer.get_vocab_size(with_added_tokens=True))
+        return self.tokenizer.vocab_size()
 
     def __call__(self, texts: list[str]) -> Tensor:
         """(B, max_length) int64 token ids, start token first, end token kept under truncation, then padding."""
@@ -140,11 +141,11 @@ class ClipTokenizer:
 
     def tokens(self, text: str) -> list[str]:
         """The token strings of one text, special tokens and padding included (for debugging and tests)."""
-        return list(self.tokenizer.encode(text).tokens)
+        return self.tokenizer.tokens(text)
 
     def with_max_length(self, max_length: int) -> "ClipTokenizer":
         """The same tokenizer padding/truncating to another length (an encoder with a static sequence axis)."""
-        return configure_length(self.tokenizer.__class__.from_str(self.tokenizer.to_str()), max_length, self)
+        return configure_length(self.tokenizer.copy(), max_length, self)
 
     def copy(self) -> "ClipTokenizer":
         """An independent copy (adding a token to it leaves this one unchanged)."""
@@ -157,57 +158,75 @@ class ClipTokenizer:
 
     def add_token(self, token: str) -> int:
         """Add ``token`` as one unsplittable token (a concept token such as ``<v1>``); return its id."""
-        from tokenizers import AddedToken
-
-        existing = self.tokenizer.token_to_id(token)
-        if existing is not None:
-            return int(existing)
-        self.tokenizer.add_tokens([AddedToken(token, single_word=True, normalized=False)])
-        return int(self.tokenizer.token_to_id(token))
+        return self.tokenizer.add_token(token)
 
 
-def configure_length(tok: Any, max_length: int, like: "ClipTokenizer") -> ClipTokenizer:
+def configure_length(tok: FastTokenizer, max_length: int, like: "ClipTokenizer") -> ClipTokenizer:
     """``tok`` truncated and padded to ``max_length`` with the special tokens of ``like``."""
     pad_id = tok.token_to_id(like.pad_token)
-    tok.enable_truncation(max_length=max_length)
-    tok.enable_padding(length=max_length, pad_id=int(pad_id), pad_token=like.pad_token)
+    if pad_id is None:
+        raise ConfigError(f"the pad token {like.pad_token!r} is not in the vocabulary; fix the tokenizer's config files")
+    tok.set_length(max_length, pad_id, like.pad_token)
     return ClipTokenizer(tok, max_length, like.pad_token, like.bos_token, like.eos_token, like.folder)
 
 
-def build_clip_pipeline(vocab: dict[str, int], merges: list[tuple[str, str]], special: dict[str, str]) -> Any:
-    """A ``tokenizers.Tokenizer`` with CLIP's normalizer, pre-tokenizer, BPE model and post-processor."""
-    from tokenizers import AddedToken, Regex, Tokenizer, decoders, models, normalizers, pre_tokenizers, processors
+def clip_tokenizer_document(vocab: dict[str, int], merges: list[tuple[str, str]], special: dict[str, str]) -> dict:
+    """The ``tokenizer.json`` document of CLIP's pipeline (as transformers' ``CLIPTokenizerFast`` builds it): NFC,
+    whitespace runs to one space, lower case; CLIP's split pattern, then byte-level pieces; BPE with ``</w>``;
+    ``bos ... eos`` around each text; the special tokens as added tokens. Every ``tokenizers`` release gaussedit
+    supports reads it (:mod:`gaussedit.models.fast_tokenizer`); merges are written as ``"a b"`` strings, the form
+    they all read.
 
-    tok = Tokenizer(
-        models.BPE(
-            vocab=vocab,
-            merges=merges,
-            continuing_subword_prefix="",
-            end_of_word_suffix="</w>",
-            fuse_unk=False,
-            unk_token=special["unk_token"],
-        )
-    )
-    tok.normalizer = normalizers.Sequence(
-        [normalizers.NFC(), normalizers.Replace(Regex(r"\s+"), " "), normalizers.Lowercase()]
-    )
-    tok.pre_tokenizer = pre_tokenizers.Sequence(
-        [
-            pre_tokenizers.Split(Regex(CLIP_SPLIT_PATTERN), behavior="removed", invert=True),
-            pre_tokenizers.ByteLevel(add_prefix_space=False),
-        ]
-    )
-    tok.decoder = decoders.ByteLevel()
+    Raises:
+        ConfigError: the start or end token is not in ``vocab``.
+    """
     bos, eos = special["bos_token"], special["eos_token"]
     for token in (bos, eos):
         if token not in vocab:
             raise ConfigError(f"the tokenizer vocabulary has no {token!r}; re-export the tokenizer files")
-    tok.post_processor = processors.TemplateProcessing(
-        single=f"{bos} $A {eos}", pair=f"{bos} $A {eos} $B {eos}", special_tokens=[(bos, vocab[bos]), (eos, vocab[eos])]
-    )
-    specials = list(dict.fromkeys(special.values()))
-    tok.add_special_tokens([AddedToken(t, special=True, normalized=False) for t in specials if t in vocab])
-    return tok
+    specials = [t for t in dict.fromkeys(special.values()) if t in vocab]
+    byte_level = {"type": "ByteLevel", "add_prefix_space": False, "trim_offsets": True, "use_regex": True}
+
+    def template(*pieces: str) -> list[dict]:
+        return [{"Sequence": {"id": p, "type_id": 0}} if p in "AB" else {"SpecialToken": {"id": p, "type_id": 0}}
+                for p in pieces]  # fmt: skip
+
+    return {
+        "version": "1.0",
+        "truncation": None,
+        "padding": None,
+        "added_tokens": [
+            {"id": vocab[t], "content": t, "single_word": False, "lstrip": False, "rstrip": False, "normalized": False,
+             "special": True}
+            for t in specials
+        ],  # fmt: skip
+        "normalizer": {"type": "Sequence", "normalizers": [
+            {"type": "NFC"}, {"type": "Replace", "pattern": {"Regex": r"\s+"}, "content": " "}, {"type": "Lowercase"},
+        ]},  # fmt: skip
+        "pre_tokenizer": {"type": "Sequence", "pretokenizers": [
+            {"type": "Split", "pattern": {"Regex": CLIP_SPLIT_PATTERN}, "behavior": "Removed", "invert": True},
+            byte_level,
+        ]},  # fmt: skip
+        "post_processor": {
+            "type": "TemplateProcessing",
+            "single": template(bos, "A", eos),
+            "pair": template(bos, "A", eos, "B", eos),
+            "special_tokens": {t: {"id": t, "ids": [vocab[t]], "tokens": [t]} for t in dict.fromkeys((bos, eos))},
+        },
+        "decoder": dict(byte_level, add_prefix_space=True),
+        "model": {
+            "type": "BPE", "dropout": None, "unk_token": special["unk_token"], "continuing_subword_prefix": "",
+            "end_of_word_suffix": "</w>", "fuse_unk": False, "byte_fallback": False, "vocab": vocab,
+            "merges": [f"{a} {b}" for a, b in merges],
+        },  # fmt: skip
+    }
+
+
+def build_clip_pipeline(vocab: dict[str, int], merges: list[tuple[str, str]], special: dict[str, str]) -> FastTokenizer:
+    """CLIP's tokenizer from its vocabulary, merges and special tokens (:func:`clip_tokenizer_document`)."""
+    import json
+
+    return FastTokenizer.from_json(json.dumps(clip_tokenizer_document(vocab, merges, special), ensure_ascii=False))
 
 
 def _special_tokens(folder: Path) -> tuple[dict[str, str], int | None]:
@@ -255,14 +274,11 @@ def load_clip_tokenizer(folder: str | Path, max_length: int | None = None) -> Cl
             merges.append((parts[0], parts[1]))
         tok = build_clip_pipeline({str(k): int(v) for k, v in vocab.items()}, merges, special)
     elif (folder / "tokenizer.json").is_file():
-        from tokenizers import Tokenizer
-
         try:
-            tok = Tokenizer.from_file(str(folder / "tokenizer.json"))
-        except Exception as exc:  # the library raises its own exception type
+            tok = FastTokenizer.from_file(folder / "tokenizer.json")
+        except Exception as exc:  # the library raises its own exception types
             raise ConfigError(f"{folder / 'tokenizer.json'} is not a tokenizer file ({exc})") from None
-        tok.no_padding()
-        tok.no_truncation()
+        tok.clear_length()
     else:
         raise ConfigError(
             f"{folder} has no tokenizer: expected vocab.json + merges.txt (or tokenizer.json) from the export"

@@ -467,8 +467,8 @@ class TorchConceptSupport:
         base_tokenizer = self.modules.tokenizer
 
         def init_rows(word: str) -> Tensor:
-            encoding = base_tokenizer.tokenizer.encode(word, add_special_tokens=False)
-            ids = [i for i, keep in zip(encoding.ids, encoding.attention_mask) if keep]  # drop the padding
+            encoding = base_tokenizer.tokenizer.encode(word, special_tokens=False)
+            ids = [i for i, keep in zip(encoding.ids, encoding.mask) if keep]  # drop the padding
             if not word.strip() or not ids:
                 raise ConfigError(f"initial word {word!r} has no tokens; give a word such as the category")
             with torch.no_grad():

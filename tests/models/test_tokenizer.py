@@ -63,7 +63,7 @@ def test_fast_tokenizer_json_gives_the_same_ids(folder: Path, tmp_path: Path) ->
     slow = load_clip_tokenizer(folder)
     fast_dir = tmp_path / "fast"
     fast_dir.mkdir()
-    slow.tokenizer.save(str(fast_dir / "tokenizer.json"))
+    (fast_dir / "tokenizer.json").write_text(slow.tokenizer.to_json(), encoding="utf-8")
     for name in ("tokenizer_config.json", "special_tokens_map.json"):
         (fast_dir / name).write_text((folder / name).read_text())
     fast = load_clip_tokenizer(fast_dir)

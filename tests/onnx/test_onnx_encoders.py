@@ -165,7 +165,7 @@ def test_clip_tokenizer_json_and_variant(registry, export, tmp_path):
     for stem in ("text_model", "vision_model"):
         shutil.copy(exp.folder / f"{stem}.onnx", folder / "onnx" / f"{stem}_fp16.onnx")
     shutil.copy(exp.folder / "preprocessor_config.json", folder)
-    (folder / "tokenizer.json").write_text(plain.tokenizer.tokenizer.to_str(), encoding="utf-8")
+    (folder / "tokenizer.json").write_text(plain.tokenizer.tokenizer.to_json(), encoding="utf-8")
     for name in ("tokenizer_config.json", "special_tokens_map.json"):
         shutil.copy(exp.folder / name, folder)
     _expect(registry, "clip-onnx", folder, "neither model.onnx nor text_model.onnx")

@@ -300,8 +300,8 @@ class _TextInput:
         encodings = self.tokenizer.tokenizer.encode_batch(list(texts))
         length = self.tokenizer.max_length
         ids = torch.tensor([e.ids for e in encodings], dtype=torch.int64).reshape(len(texts), length)
-        mask = torch.tensor([e.attention_mask for e in encodings], dtype=torch.int64).reshape(len(texts), length)
-        if not self._warned and any(e.overflowing for e in encodings):
+        mask = torch.tensor([e.mask for e in encodings], dtype=torch.int64).reshape(len(texts), length)
+        if not self._warned and any(e.truncated for e in encodings):
             logger.warning("some texts are longer than %d tokens and were truncated (the end token is kept)", length)
             self._warned = True
         return ids, mask
