@@ -76,8 +76,12 @@ class FastTokenizer:
 
     @classmethod
     def from_file(cls, path: str | Path) -> "FastTokenizer":
-        """Read a ``tokenizer.json`` file (see :meth:`from_json`)."""
-        return cls.from_json(Path(path).read_text(encoding="utf-8"))
+        """Read a ``tokenizer.json`` file (see :meth:`from_json`; an unreadable file is a one-line ConfigError)."""
+        from gaussedit.errors import ConfigError
+        from gaussedit.text_files import read_text_file
+
+        text = read_text_file(path, what="tokenizer file", error=ConfigError, fix="re-export the tokenizer")
+        return cls.from_json(text)
 
     # ------------------------------------------------------------------ settings
     def set_length(self, max_length: int, pad_id: int, pad_token: str) -> None:

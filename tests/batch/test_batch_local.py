@@ -68,6 +68,7 @@ def test_workers_2_with_a_killed_worker_give_each_job_its_bytes_alone(local_run,
         assert sheet.size[0] == 4 * (256 + 6) + 6
 
 
+@pytest.mark.smoke
 def test_rerun_runs_nothing_and_a_changed_job_is_refused(local_run, batch_dir, tmp_path, capsys):
     out = local_run[0]
     before = snapshot(out / "jobs")

@@ -42,6 +42,7 @@ def learn(images: Path, out: Path, *extra: str) -> int:
                  "--config", "mock-concept", *FAST, *extra])  # fmt: skip
 
 
+@pytest.mark.smoke
 def test_learn_writes_a_concept_that_decodes_to_the_reference(tmp_path: Path, capsys) -> None:
     from gaussedit.concepts.files import load_concept
     from gaussedit.guidance.mock_concept import MockConceptConfig, build_concept_model

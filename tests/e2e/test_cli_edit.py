@@ -99,6 +99,7 @@ def test_refuses_a_non_empty_out_dir(demo_scene, demo_scene_file, tmp_path, caps
     assert (out / "edited.ply").is_file() and (out / "keep.txt").is_file()
 
 
+@pytest.mark.smoke
 def test_demo(tmp_path, capsys):
     out = tmp_path / "demo"
     code, err = _run(capsys, "demo", "--out", str(out), "--iterations", "4")

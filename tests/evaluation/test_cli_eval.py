@@ -32,6 +32,7 @@ def finite_or_none(values) -> bool:
     return all(v is None or math.isfinite(v) for v in values)
 
 
+@pytest.mark.smoke
 def test_recoloured_cube(cube_scenes, tmp_path, capsys):
     out = tmp_path / "eval"
     code, _, err = run(capsys, "eval", str(cube_scenes["blue"]), str(cube_scenes["red"]), *PROMPTS, "--out", str(out),

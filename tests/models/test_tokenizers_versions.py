@@ -65,6 +65,7 @@ def test_the_same_ids_on_every_tokenizers_generation(tmp_path: Path, version: st
     assert other["tokens"] == reference["tokens"] and other["vocab"] == reference["vocab"]
 
 
+@pytest.mark.smoke
 def test_the_pipeline_gives_clips_pieces_on_the_installed_release(tmp_path: Path) -> None:
     """The installed release, in process: start and end tokens, byte pieces for unknown words, truncation keeping
     the end token, and an added token that is one piece (the ids the other releases must match)."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
 import torch
 from safetensors.torch import save_file
 
@@ -60,6 +61,7 @@ def test_published_files_change_the_unet_on_prompts_with_the_token(tiny_export, 
         assert torch.equal(personal.text_encoder.encode(OTHER), base.text_encoder.encode(OTHER))
 
 
+@pytest.mark.smoke
 def test_a_token_learned_on_the_tiny_model(tiny_export) -> None:
     pipe = tiny_export(layout="diffusers")
     base = load(pipe)

@@ -88,6 +88,7 @@ def test_api_matches_cli_and_resume_gives_the_same_bytes(scene_file, models, tmp
     assert (first / "edited.ply").read_bytes() == (straight / "edited.ply").read_bytes()
 
 
+@pytest.mark.smoke
 def test_image_prompt_edit_with_the_tiny_models_resumes_to_the_same_bytes(
     scene_file, models, tmp_path: Path, monkeypatch, capsys
 ) -> None:

@@ -303,6 +303,7 @@ def test_ui_refuses_bad_flags_in_one_line(capsys, tmp_path):
     assert len(err) == 4 and all(line.startswith("gaussedit ui: error:") for line in err)
 
 
+@pytest.mark.smoke
 @pytest.mark.slow
 def test_ui_prints_its_url_on_stdout_and_serves_the_page(tmp_path):
     pytest.importorskip("viser")
