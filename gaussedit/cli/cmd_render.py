@@ -96,6 +96,7 @@ def run(args: argparse.Namespace) -> int:
     from gaussedit.registry import Registry
     from gaussedit.render import render_gaussians
     from gaussedit.render.budget import check_image_size
+    from gaussedit.run.folder import check_writable_folder
     from gaussedit.scene.stats import robust_bounds
 
     if args.out is None and args.turntable is None:
@@ -111,6 +112,8 @@ def run(args: argparse.Namespace) -> int:
         raise GaussEditError(f"--radius {args.radius:g}: expected a positive distance")
     background = _parse_rgb(args.background)
     out = Path(args.out) if args.out is not None else None
+    if out is not None:
+        check_writable_folder(out)  # a file, or a folder that cannot be written: before any reading
     if out is not None and out.exists() and any(out.glob("view_*.png")) and not args.force:
         raise GaussEditError(f"{str(out)!r} already holds rendered views; pass --force or choose another --out")
     turntable = _check_turntable(args)

@@ -209,10 +209,13 @@ def read_torch_file(path: str | Path) -> Any:
         ConfigError: the file holds other pickled objects, or is not a readable torch file.
     """
     import pickle
+    import warnings
 
     path = Path(path)
     try:
-        return torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # torch's note on a raw pickle's protocol: the refusal below says it all
+            warnings.filterwarnings("ignore", message="Detected pickle protocol", category=UserWarning)
+            return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         if "global" in _unpickling_reason(exc).lower():  # "Unsupported global: GLOBAL getattr was not allowed"
             raise ConfigError(f"{path} holds pickled objects other than tensors and is refused (only tensors, dicts "

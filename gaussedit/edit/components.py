@@ -52,6 +52,7 @@ def build_components(
     """Build every component of ``config`` (one-line errors naming the pipeline key)."""
     cfg, reg = config, registry
     ctx = BuildContext(registry=reg, device=device, dtype=dtype)
+    concept = build_concept(cfg, reg, ctx)  # first: a bad concept file is refused before any model is loaded
     renderer = reg.create("renderer", cfg.renderer.name, cfg.renderer.params, ctx, where="renderer")
     sizes = {"guidance": tuple(cfg.edit.resolution),
              "regularizer": tuple(cfg.edit.regularizer.resolution or cfg.edit.resolution)}  # fmt: skip
@@ -76,7 +77,6 @@ def build_components(
         size = tuple(cfg.refine.resolution or cfg.edit.resolution)
         params = with_render_resolution(reg, cfg.refiner.params, size)  # the guidance's model, shared if equal
         refiner = reg.create("refiner", cfg.refiner.name, params, ctx, where="refiner")
-    concept = build_concept(cfg, reg, ctx)
     if concept is not None:
         primary = apply_concept(primary, concept)
         if refiner is not None:

@@ -27,7 +27,7 @@ from gaussedit.edit.failures import stop_run
 from gaussedit.edit.optimize import OptimizeStage
 from gaussedit.edit.outputs import EditResult, finish_run
 from gaussedit.edit.preview import log_up_axis
-from gaussedit.edit.resume import ResumePoint, restore_run
+from gaussedit.edit.resume import ResumePoint, check_resumable, restore_run
 from gaussedit.edit.stages import StageRunContext
 from gaussedit.errors import GaussEditError
 from gaussedit.refine.stage import RefineStage
@@ -36,6 +36,7 @@ from gaussedit.run import checkpoint as ckpt
 from gaussedit.run import folder as run_folder
 from gaussedit.run.folder import check_out_dir, clean_out_dir
 from gaussedit.run.interrupts import EditInterrupted, SigintGuard
+from gaussedit.scene.fingerprint import scene_fingerprint
 from gaussedit.scene.gaussians import Gaussians
 
 __all__ = ["EditEngine", "EditInterrupted", "EditResult", "check_out_dir", "run_edit"]
@@ -201,6 +202,10 @@ def run_edit(
         run_dir = path.parent.parent
         if out_dir is None:
             out_dir = run_dir
+    if out_dir is not None:  # the output folder before any reading
+        in_place = run_dir is not None and Path(out_dir).resolve() == run_dir.resolve()
+        check_out_dir(Path(out_dir), force=force, resuming=in_place)
+    if data is not None:
         pipeline_label = pipeline_label or data.state.get("pipeline")  # also when --iterations/--set hooks.* gave one
         if config is None:
             config = edit_config_from_dict(data.state["config"], f"checkpoint {path.name}")
@@ -219,9 +224,8 @@ def run_edit(
     if isinstance(scene, (str, Path)):
         scene_path = resolve_scene_file(scene)  # a training-output folder: its point_cloud.ply (--resume)
         scene = load_scene(scene, device=config.device)
-    if out_dir is not None:
-        in_place = run_dir is not None and Path(out_dir).resolve() == run_dir.resolve()
-        check_out_dir(Path(out_dir), force=force, resuming=in_place)
+    if data is not None:  # another or a changed scene, or too few --iterations: before the ROI and initialization
+        check_resumable(data.state | {"step": data.step}, scene_fingerprint(scene.validate()), config.edit.iterations)
     engine = EditEngine(
         scene,
         config,

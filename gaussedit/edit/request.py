@@ -190,8 +190,11 @@ def run_request(request: EditRequest, *, registry: Any = None) -> Any:
     """
     from gaussedit.edit.engine import run_edit
     from gaussedit.edit.plan import check_fits
+    from gaussedit.run.folder import check_out_dir
 
     request.check()
+    if request.out and not request.plan_only:  # the output folder first: before any file is read
+        check_out_dir(Path(request.out), force=request.force, resuming=bool(request.resume))
     if request.resume:
         config = None
         if request.iterations is not None or request.overrides:

@@ -42,6 +42,22 @@ class ResumePoint:
     stage: tuple[str, StageState] | None = None
 
 
+def check_resumable(state: dict[str, Any], fingerprint: str, iterations: int) -> None:
+    """The checks a resume can make before any work: the checkpoint's scene is this one (``fingerprint``,
+    :func:`~gaussedit.scene.fingerprint.scene_fingerprint`) and its iteration is not past ``iterations``.
+
+    Raises:
+        CheckpointError: one line saying what differs and how to resume.
+    """
+    if state.get("scene_fingerprint") != fingerprint:
+        raise ckpt.CheckpointError(
+            "the checkpoint was made from a different input scene; pass the scene the run started from"
+        )
+    optimize_step = int(state.get("optimize_step", state.get("step", 0)) or 0)
+    if optimize_step > iterations:
+        raise ckpt.CheckpointError(f"the checkpoint is at iteration {optimize_step}, past --iterations {iterations}")
+
+
 def check_same_edit(ctx: EditContext, state: dict[str, Any]) -> None:
     """Refuse a checkpoint of another edit (scene, concept, config, or an iteration past ``--iterations``).
 

@@ -32,15 +32,42 @@ CHECKPOINT_NAME = re.compile(r"^step-(\d{6,})\.safetensors$")
 """A checkpoint file's name; group 1 is its step."""
 
 
-def check_out_dir(out_dir: Path, *, force: bool = False, resuming: bool = False) -> None:
-    """Refuse to write into a folder that holds anything, unless ``force`` (or it is the run being resumed).
+def check_writable_folder(folder: Path, *, flag: str = "--out") -> None:
+    """Refuse, before anything is read, an output folder that is a file or cannot be created and written: the
+    nearest existing folder on its path gets a probe folder made and removed (the only reliable test: permission
+    bits say nothing to root, read-only mounts and special file systems).
 
     Raises:
-        GaussEditError: the folder exists and is not empty, or is a file.
+        GaussEditError: one line naming ``flag``, the path and the reason, with what to do.
+    """
+    import tempfile
+
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise GaussEditError(f"{flag} {str(folder)!r} is a file; pass the name of a folder (new or empty)")
+    existing = folder
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise GaussEditError(f"{flag} {str(folder)!r}: {str(existing)!r} is a file, so no folder can be made there; "
+                             "choose another path")  # fmt: skip
+    try:
+        Path(tempfile.mkdtemp(prefix=".gaussedit-write-probe-", dir=existing)).rmdir()
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise GaussEditError(f"{flag} {str(folder)!r}: cannot write in {str(existing)!r} ({reason}); choose a folder "
+                             "you can write to") from None  # fmt: skip
+
+
+def check_out_dir(out_dir: Path, *, force: bool = False, resuming: bool = False) -> None:
+    """Refuse to write into a folder that holds anything, unless ``force`` (or it is the run being resumed), and
+    one that is a file or cannot be written (:func:`check_writable_folder`).
+
+    Raises:
+        GaussEditError: the folder exists and is not empty, is a file, or cannot be written.
     """
     out_dir = Path(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise GaussEditError(f"--out {str(out_dir)!r} is a file; pass a folder")
+    check_writable_folder(out_dir)
     if resuming or not out_dir.exists() or not any(out_dir.iterdir()):
         return
     if not force:

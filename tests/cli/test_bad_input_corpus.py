@@ -140,6 +140,19 @@ CASES: list[tuple[str, list[str], str]] = [
      r"step-000002\.safetensors"),
     ("edit-image-missing", [*EDIT, "--image", "nope.png", "--category", "ball"], r"nope\.png"),
     ("edit-missing-config", ["edit", "scene.ply", "--out", "run"], r"missing --config"),
+    # issue 22: refused before any work, with nothing printed before the line
+    ("edit-concept-pickle", [*_with(EDIT, "--config", "mock-concept"), "--set", 'concept.path="raw.bin"'],
+     r"raw\.bin: not a torch file of tensors that loads safely"),
+    ("edit-out-file", _with(EDIT, "--out", "other.ply"), r"--out 'other\.ply' is a file"),
+    ("edit-out-unwritable", _with(EDIT, "--out", "/sys/gaussedit-corpus/run"), r"cannot write in '/sys'"),
+    ("edit-resume-another-scene", ["edit", "another.ply", "--resume", "done"], r"different input scene"),
+    ("edit-resume-changed-scene", ["edit", "changed.ply", "--resume", "done"], r"different input scene"),
+    ("edit-resume-iterations-below", ["edit", "scene.ply", "--resume", "done", "--iterations", "1"],
+     r"at iteration 2, past --iterations 1"),
+    ("render-out-file", _with(RENDER, "--out", "other.ply"), r"--out 'other\.ply' is a file"),
+    ("render-out-unwritable", _with(RENDER, "--out", "/sys/gaussedit-corpus"), r"cannot write in '/sys'"),
+    ("demo-out-file", ["demo", "--out", "other.ply", "--iterations", "2"], r"--out 'other\.ply' is a file"),
+    ("demo-out-unwritable", ["demo", "--out", "/sys/gaussedit-corpus", "--iterations", "2"], r"cannot write in '/sys'"),
     # ---------------------------------------------------------------- demo
     ("demo-iterations-zero", ["demo", "--out", "demo", "--iterations", "0"], r"iterations"),
     ("demo-out-busy", ["demo", "--out", "busy"], r"is not empty"),
@@ -222,6 +235,21 @@ def inputs(tmp_path_factory) -> Path:
     (root / "busy" / "keep.txt").write_text("mine")
     (root / "rendered").mkdir()
     (root / "rendered" / "view_000.png").write_bytes(b"an old render")
+    import dataclasses
+    import pickle
+
+    from gaussedit.edit import load_edit_config, run_edit
+
+    with open(root / "raw.bin", "wb") as f:  # a plain pickle, not torch.save's format (torch warns on its protocol)
+        pickle.dump({"<v1>": [0.1, 0.2]}, f, protocol=4)
+    means = scene.gaussians.means.clone()
+    means[0, 0] += 1e-3  # one coordinate of one Gaussian: a changed scene
+    changed = dataclasses.replace(scene.gaussians, means=means)
+    save_scene(changed, root / "changed.ply")
+    save_scene(cube_on_ground(face_resolution=5, ground_spacing=0.25).gaussians, root / "another.ply")
+    config = load_edit_config("mock", ["edit.resolution=[32, 32]", "refine.iterations=0"], roi=ROI, prompt="a ball",
+                              iterations=2)  # fmt: skip
+    run_edit(root / "scene.ply", config, out_dir=root / "done")  # a finished run with its checkpoint, to resume
     damaged = root / "damaged" / "checkpoints"
     damaged.mkdir(parents=True)
     (damaged / "step-000002.safetensors").write_bytes(b"\x10\x00\x00\x00\x00\x00\x00\x00{not json")
@@ -266,6 +294,8 @@ def test_the_corpus_is_large_and_covers_every_command():
 
 @pytest.mark.parametrize("argv, pattern", [case[1:] for case in CASES], ids=[case[0] for case in CASES])
 def test_bad_input_exits_2_with_one_line_and_changes_nothing(workspace, capsys, argv, pattern):
+    if any(arg.startswith("/sys/") for arg in argv) and not Path("/sys/kernel").is_dir():
+        pytest.skip("needs /sys (a folder nobody can write in, root included)")
     before = _snapshot(workspace)
     code, err = _run_in_process(argv, capsys)
     _check(code, err, pattern, before, _snapshot(workspace))
