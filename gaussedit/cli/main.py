@@ -47,6 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
         cmd_batch,
         cmd_concept,
         cmd_convert,
+        cmd_doctor,
         cmd_edit,
         cmd_eval,
         cmd_export_mesh,
@@ -67,7 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     for module in (cmd_edit, cmd_concept, cmd_info, cmd_convert, cmd_render, cmd_export_mesh, cmd_eval, cmd_plugins,
-                   cmd_pipelines, cmd_ui, cmd_batch):
+                   cmd_pipelines, cmd_ui, cmd_batch, cmd_doctor):
         module.register(sub)
     return parser
 

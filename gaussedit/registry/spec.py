@@ -77,6 +77,9 @@ class ComponentSpec(Generic[C]):
         build: ``build(config, context) -> component``.
         plan: optional ``plan(config, request) -> ResourcePlan``: the memory and time the component will need,
             from its files' shapes, without loading it (:mod:`gaussedit.planning`; models only, today).
+        doctor: optional ``doctor(config) -> list[Finding]``: checks of the component's files on this machine,
+            without loading it (:mod:`gaussedit.diagnostics`; ``gaussedit doctor --model``); a file that cannot
+            be used raises a one-line ConfigError.
     """
 
     kind: str
@@ -84,6 +87,7 @@ class ComponentSpec(Generic[C]):
     config: type[C]
     build: Callable[[C, BuildContext], Any]
     plan: Callable[[C, Any], Any] | None = None
+    doctor: Callable[[C], Any] | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:

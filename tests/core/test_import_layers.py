@@ -18,7 +18,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("gaussedit", "errors", "text_files", "memory", "devices", "allocator", "planning"),
+    ("gaussedit", "errors", "text_files", "memory", "devices", "allocator", "planning", "diagnostics"),
     ("config",),
     ("registry",),
     ("cameras",),
@@ -29,7 +29,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("guidance",),
     ("mesh", "evaluation", "refine"),
     ("edit",),
-    ("testing", "ui", "batch"),
+    ("testing", "ui", "batch", "doctor"),
     ("cli",),
     ("__main__",),
 )

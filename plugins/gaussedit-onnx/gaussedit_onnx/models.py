@@ -50,6 +50,7 @@ from gaussedit.samplers.schedule import SCHEDULE_KEYS, STABLE_DIFFUSION_SCHEDULE
 from gaussedit_onnx.batching import MIN_ROW_COST, RowBudget, call_cap, padded, run_in_batches
 from gaussedit_onnx.concepts import OnnxConceptSupport, export_fingerprint
 from gaussedit_onnx.decoded_target import DecodedTargetEncoder
+from gaussedit_onnx.doctor import doctor_model
 from gaussedit_onnx.graph import load_model, without_random_ops
 from gaussedit_onnx.layout import ACCEPTED_LAYOUTS, ExportFolder, find_export
 from gaussedit_onnx.networks import OnnxTextEncoder, OnnxUNet
@@ -496,6 +497,7 @@ SD_SPEC = ComponentSpec(
     config=OnnxModelConfig,
     build=_build_sd,
     plan=plan_model,
+    doctor=doctor_model,
 )
 
 MVDREAM_SPEC = ComponentSpec(
@@ -504,4 +506,5 @@ MVDREAM_SPEC = ComponentSpec(
     config=MVDreamOnnxConfig,
     build=_build_mvdream,
     plan=plan_model,
+    doctor=doctor_model,
 )
