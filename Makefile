@@ -7,7 +7,7 @@ STAMP := $(VENV)/.gaussedit-installed
 PLUGINS := plugins/gaussedit-cpu plugins/gaussedit-gsplat plugins/gaussedit-onnx
 PYTEST_ARGS ?=
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test bench dist clean
 
 setup: $(STAMP)
 
@@ -31,5 +31,10 @@ bench: setup
 	$(PY) benchmarks/edit.py
 	$(PY) benchmarks/guidance.py
 
+# Wheels and sdists of the core and of each first-party plugin (docs/install.md), in dist/.
+dist: setup
+	rm -rf dist
+	for project in . $(PLUGINS); do $(PY) -m build --no-isolation --outdir dist $$project || exit 1; done
+
 clean:
-	rm -rf $(VENV) demo-output .pytest_cache
+	rm -rf $(VENV) demo-output .pytest_cache dist

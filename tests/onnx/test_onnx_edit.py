@@ -14,16 +14,9 @@ from gaussedit.edit import load_edit_config, run_edit
 from gaussedit.scene.fingerprint import scene_fingerprint
 from gaussedit.scene.roi import parse_roi
 from gaussedit.io import load_scene
+from onnx_edit_settings import edit_overrides
 
 pytestmark = pytest.mark.slow
-
-TINY = [
-    "edit.resolution=[32, 32]", "view_sampler.width=32", "view_sampler.height=32",
-    "regularizer_views.width=64", "regularizer_views.height=64", "edit.regularizer.resolution=[64, 64]",
-    "edit.preview.views=2", "edit.preview.width=32", "edit.preview.height=32", "init.num_points=300",
-    "edit.checkpoint_every=2", "edit.timesteps.milestones=[2]",
-    "guidance.model_params.intra_op_threads=1", "regularizer.model_params.intra_op_threads=1",
-]  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -38,9 +31,7 @@ def models(tiny_export):
 
 def overrides(models) -> list[str]:
     sd, mv = models
-    paths = [f"guidance.model_params.path={str(sd.folder)!r}", f"regularizer.model_params.path={str(mv.folder)!r}",
-             "regularizer.model_params.resolution=[64, 64]"]  # fmt: skip
-    return TINY + paths
+    return edit_overrides(sd.folder, mv.folder)
 
 
 def cli_edit(scene_file, models, out: Path, *extra: str) -> int:
