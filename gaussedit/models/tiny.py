@@ -283,7 +283,7 @@ class TinyTextEncoder(nn.Module):
         h = self.fc1(h)
         x = x + self.fc2(h * torch.sigmoid(1.702 * h))  # CLIP's quick GELU
         last = self.final_layer_norm(x)
-        pooled = last[torch.arange(b, device=x.device), input_ids.to(torch.int64).argmax(dim=-1)]
+        pooled = last[torch.arange(b, device=x.device), input_ids.to(torch.int32).argmax(dim=-1)]
         return last, pooled
 
 

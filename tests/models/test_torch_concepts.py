@@ -158,8 +158,8 @@ def test_training_parts_are_consistent_and_differentiable(model) -> None:
     assert parts.resolution == (64, 64) and parts.schedule["num_train_timesteps"] == 1000
     horse = model.text_encoder.tokenizer.tokenizer.token_to_id("horse</w>")
     assert torch.equal(parts.init_rows("horse"), weight.detach()[[horse]])
-    pieces = model.text_encoder.tokenizer.tokenizer.encode("zebra", add_special_tokens=False)
-    ids = [i for i, m in zip(pieces.ids, pieces.attention_mask) if m]
+    pieces = model.text_encoder.tokenizer.tokenizer.encode("zebra", special_tokens=False)
+    ids = [i for i, m in zip(pieces.ids, pieces.mask) if m]
     assert len(ids) > 1 and torch.allclose(parts.init_rows("zebra"), weight.detach()[ids].mean(0, keepdim=True))
     images = torch.rand(1, 3, 64, 64, requires_grad=True) * 2 - 1
     latents = parts.encode_images(images)

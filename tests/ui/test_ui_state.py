@@ -324,7 +324,7 @@ def test_ui_prints_its_url_on_stdout_and_serves_the_page(tmp_path):
                 assert time.monotonic() < deadline
                 time.sleep(0.2)
         proc.send_signal(2)  # Ctrl-C
-        out, err = proc.communicate(timeout=30)
+        out, err = proc.communicate(timeout=120)  # generous: a loaded CI machine, not a speed check
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -105,6 +105,8 @@ def _load_tensor(model_path: Path, model: onnx.ModelProto, name: str) -> np.ndar
     if tensor.data_location == onnx.TensorProto.EXTERNAL and not tensor.HasField("raw_data"):
         tensor = copy.deepcopy(tensor)
         external_data_helper.load_external_data_for_tensor(tensor, str(model_path.parent))
+        tensor.data_location = onnx.TensorProto.DEFAULT  # now in raw_data: onnx < 1.17's to_array would read it again
+        del tensor.external_data[:]
     return numpy_helper.to_array(tensor)
 
 
