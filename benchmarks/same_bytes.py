@@ -115,7 +115,8 @@ def main() -> int:
     extra = {}
     if args.sd and args.mvdream:
         extra["sd-mvdream"] = ["sd-mvdream", f"guidance.model_params.path={json.dumps(args.sd)}",
-                               f"regularizer.model_params.path={json.dumps(args.mvdream)}"]  # fmt: skip
+                               f"regularizer.model_params.path={json.dumps(args.mvdream)}",
+                               "edit.batch_size=4"]  # MVDream's 4 views a sample  # fmt: skip
     else:
         print("# sd-mvdream: skipped (pass --sd and --mvdream exports to include it)")
     tmp = Path(tempfile.mkdtemp(prefix="gaussedit-same-bytes-"))

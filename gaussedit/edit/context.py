@@ -108,7 +108,7 @@ class EditContext:
         if self.concept is not None:
             self.prompts = build_prompts(config.prompt, self.concept)
         self.background = torch.tensor(config.edit.background, device=self.device, dtype=self.dtype)
-        self.renders = StepRenderer(c.renderer, self.background, self.sh_degree, self.timer)
+        self.renders = StepRenderer(c.renderer, self.background, self.sh_degree, self.timer, name=config.renderer.name)
         self.split = split_scene(self.input_scene, self.roi)
         init = initialize_edit(self.split, config.init, make_generator(config.seed, STREAM_INIT))
         self.untouched = init.untouched

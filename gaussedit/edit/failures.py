@@ -19,6 +19,7 @@ import shutil
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from gaussedit.contracts import ContractViolation
 from gaussedit.edit.outputs import run_report
 from gaussedit.edit.report import write_json
 from gaussedit.errors import GaussEditError
@@ -35,7 +36,11 @@ logger = logging.getLogger(__name__)
 def stop_run(ctx: EditContext, exc: Exception, *, created_out_dir: bool) -> BaseException:
     """Apply the failure policy to ``exc`` raised by the engine's run of ``ctx``; returns the exception to raise."""
     checkpoint = _checkpoint_at_failure(ctx)
-    plugin = exc.plugin if isinstance(exc, PluginFailure) else ctx.registry.blame(exc)
+    during = exc.during if isinstance(exc, PluginFailure) else "run"
+    if isinstance(exc, ContractViolation) and exc.component is not None:
+        plugin, during = ctx.registry.info(*exc.component), "output"
+    else:
+        plugin = exc.plugin if isinstance(exc, PluginFailure) else ctx.registry.blame(exc)
     original = exc.error if isinstance(exc, PluginFailure) else exc
     _write_failed_report(ctx, original, plugin, created_out_dir=created_out_dir)
     where = f"; the run stopped after {ctx.step} iterations, {_resume_hint(ctx, checkpoint)}"
@@ -43,7 +48,7 @@ def stop_run(ctx: EditContext, exc: Exception, *, created_out_dir: bool) -> Base
         kind = "user error" if isinstance(exc, GaussEditError) else "error"
         logger.error("%s %s%s", kind, error_line(original), where)
         return exc
-    return PluginFailure.raised(plugin, original, "run", where)
+    return PluginFailure.raised(plugin, original, during, where)
 
 
 def _resume_hint(ctx: EditContext, checkpoint: Path | None) -> str:

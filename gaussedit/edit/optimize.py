@@ -23,15 +23,14 @@ import logging
 import time
 
 import torch
-from torch import Tensor
 
+from gaussedit.contracts import check_guidance_output, component_boundary
 from gaussedit.edit.adapt import adapt_codecs
 from gaussedit.edit.context import EditContext
 from gaussedit.edit.densify import DensifyStats, densify_and_prune, is_densify_step, remap_adam_state
 from gaussedit.edit.rendering import wants_scene_renders
 from gaussedit.edit.schedule import plan_step
 from gaussedit.edit.views import step_cameras
-from gaussedit.errors import PluginError
 from gaussedit.run import folder as run_folder
 from gaussedit.run.interrupts import EditInterrupted, SigintGuard
 from gaussedit.run.progress import LoopProgress
@@ -103,10 +102,12 @@ class OptimizeStage:
         with t("loop_context"):
             context = ctx.context_for(plan.mode, cameras, guidance, scene_renders) | {"iteration": i}
         with t("loop_guidance"):
-            terms = guidance(
-                images, prompt, cameras, timestep_range=plan.timestep_range, generator=generator, context=context
-            )
-            loss = self._total(guidance, terms)
+            name = (ctx.config.regularizer if plan.guidance == "regularizer" else ctx.config.guidance).name
+            with component_boundary("guidance", name):
+                terms = check_guidance_output(guidance(
+                    images, prompt, cameras, timestep_range=plan.timestep_range, generator=generator, context=context
+                ))  # fmt: skip
+            loss = torch.stack([v.reshape(()) for k, v in terms.items() if k.startswith("loss_")]).sum()
             ctx.numerics.check_losses(i + 1, terms, plan.guidance)
         with t("loop_backward"):
             ctx.optimizer.zero_grad(set_to_none=True)
@@ -132,14 +133,6 @@ class OptimizeStage:
         ctx.step = i + 1
         ctx.mutating = False
         return losses
-
-    @staticmethod
-    def _total(guidance: object, terms: dict[str, Tensor]) -> Tensor:
-        """The sum of the guidance's ``loss_*`` terms (a PluginError when it returned none)."""
-        loss_terms = [v for k, v in terms.items() if k.startswith("loss_")]
-        if not loss_terms:
-            raise PluginError(f"guidance {type(guidance).__name__} returned no 'loss_*' term; fix the plugin")
-        return torch.stack([v.reshape(()) for v in loss_terms]).sum()
 
     def _densify(self, generator: torch.Generator) -> None:
         ctx = self.ctx

@@ -22,6 +22,7 @@ import torch
 from torch import Tensor
 
 from gaussedit.cameras.camera import Cameras
+from gaussedit.contracts import check_render_output, component_boundary
 from gaussedit.errors import ConfigError
 from gaussedit.protocols import (
     FROZEN_ROWS,
@@ -67,12 +68,14 @@ class StepRenderer:
         sh_degree: the scene's SH degree (None: plain colours).
         timer: where G_n's share of a fused render is booked (``loop_context``).
         path: ``"fused"`` or ``"separate"`` (:data:`RENDER_PATHS`).
+        name: the renderer's entry-point name, blamed when its output breaks the Renderer contract
+            (:func:`gaussedit.contracts.check_render_output`).
     """
 
     def __init__(self, renderer: Any, background: Tensor, sh_degree: int | None, timer: PhaseTimer,
-                 path: str = "fused") -> None:  # fmt: skip
+                 path: str = "fused", name: str = "renderer") -> None:  # fmt: skip
         self.renderer, self.background, self.sh_degree, self.timer = renderer, background, sh_degree, timer
-        self.path = path
+        self.path, self.name = path, name
 
     @property
     def path(self) -> str:
@@ -114,10 +117,16 @@ class StepRenderer:
         extra = {}
         if frozen_rows and self.path == "fused" and self.capabilities()[0]:
             extra["frozen_rows"] = int(frozen_rows)
-        renders, alphas, _ = self.renderer.rasterize(
+        out = self.renderer.rasterize(
             *args, sh_degree=self.sh_degree, backgrounds=bgs, render_mode=render_mode, **extra
         )
+        renders, alphas, _ = self._checked(out, cameras, render_mode, args[0].dtype)
         return renders, alphas
+
+    def _checked(self, out: Any, cameras: Cameras, render_mode: str, dtype: torch.dtype) -> tuple:
+        channels = 3 * ("RGB" in render_mode) + ("D" in render_mode)
+        with component_boundary("renderer", self.name):
+            return check_render_output(out, len(cameras), cameras.height, cameras.width, channels, dtype)
 
     def step(
         self, mode: str, cameras: Cameras, scene_renders: bool, edited: dict[str, Tensor], untouched: dict[str, Tensor]
@@ -135,10 +144,12 @@ class StepRenderer:
         if not (scene_renders and self.path == "fused" and self.capabilities()[1] and k > 0):
             return self.rasterize(parts, cameras, frozen_rows=k)[0][..., :3], None
         args, bgs = self._arguments(parts, cameras, None)
-        (renders, _, _), (g_n, alphas, meta) = self.renderer.rasterize_with_prefix(
+        main, prefix = self.renderer.rasterize_with_prefix(
             *args, frozen_rows=k, sh_degree=self.sh_degree, backgrounds=bgs, render_mode="RGB",
             prefix_backgrounds=bgs, prefix_render_mode=SCENE_RENDER_MODE,
         )  # fmt: skip
+        renders, _, _ = self._checked(main, cameras, "RGB", args[0].dtype)
+        g_n, alphas, meta = self._checked(prefix, cameras, SCENE_RENDER_MODE, args[0].dtype)
         seconds = float(meta.get("seconds", 0.0))
         self.timer.seconds["loop_render"] -= seconds  # counted by the caller's loop_render timer
         self.timer.seconds["loop_context"] += seconds

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 import torch
 
 from gaussedit.cameras.camera import Cameras
+from gaussedit.contracts import check_sampled_cameras, component_boundary
 from gaussedit.edit.config import EditConfig, EditPipelineConfig
 from gaussedit.errors import ConfigError
 
@@ -75,7 +76,12 @@ def step_cameras(ctx: "EditContext", mode: str, generator: torch.Generator, guid
     else:
         center, scale = ctx.scene_frame()
     sampler, (width, height) = step_views(ctx.config.edit, guidance, ctx.view_sampler, ctx.regularizer_views)
-    cams = sampler.sample(ctx.config.edit.batch_size, center=center, radius_scale=scale, generator=generator)
+    own = guidance == "regularizer" and ctx.regularizer_views is not None
+    name = (ctx.config.regularizer_views if own else ctx.config.view_sampler).name
+    batch = ctx.config.edit.batch_size
+    with component_boundary("view_sampler", name):
+        cams = check_sampled_cameras(sampler.sample(batch, center=center, radius_scale=scale, generator=generator),
+                                     batch)  # fmt: skip
     if (cams.width, cams.height) != (width, height):
         cams = cams.resized(width, height)
     return cams

@@ -32,8 +32,9 @@ it, and a weight of 0 still evaluates its term so that changing a weight never s
 Returned keys, for a term with key K (``key`` or its name with "-" as "_", made unique with ``_2``, ``_3``...):
 
 * ``loss_K``: weight x (the sum of the term's ``loss_*`` values); the engine optimises the sum of all of them;
-* ``K.<name>``: each of the term's values, unweighted and detached (its ``loss_*`` ones included), a vector
-  spread over ``K.<name>.0``, ``K.<name>.1``, ...;
+* ``K.<name>``: each of the term's values, unweighted and detached (its ``loss_*`` ones included; every term's
+  output keeps the Guidance contract, :func:`gaussedit.contracts.check_guidance_output`, or the run stops naming
+  that term's guidance);
 * ``weight.K``: the weight used on this step.
 
 so the per-term curves land in the run report's ``loss_curve["terms"]``.
@@ -55,6 +56,7 @@ from torch import Tensor
 
 from gaussedit.cameras.camera import Cameras
 from gaussedit.config.validate import validate_dataclass
+from gaussedit.contracts import check_guidance_output, component_boundary
 from gaussedit.errors import ConfigError
 from gaussedit.protocols import Prompt
 from gaussedit.registry.spec import BuildContext, ComponentSpec
@@ -192,25 +194,16 @@ class ComposeGuidance:
         iteration = int((context or {}).get("iteration", 0))
         out: dict[str, Tensor] = {}
         for term in self.terms:
-            values = term.guidance(
-                images, prompt, cameras, timestep_range=timestep_range, generator=generator, context=context
-            )
+            with component_boundary("guidance", term.name):  # the term's own output contract, blamed on it
+                values = check_guidance_output(term.guidance(
+                    images, prompt, cameras, timestep_range=timestep_range, generator=generator, context=context
+                ))  # fmt: skip
             losses = [v.reshape(()) for k, v in values.items() if k.startswith("loss_")]
-            if not losses:
-                raise ConfigError(
-                    f"{self.where}: term {term.key!r} (guidance {term.name!r}) returned no 'loss_*' value; compose "
-                    "only guidance terms that return a loss"
-                )
             weight = term.weight_at(iteration)
             total = torch.stack(losses).sum()
             out[f"loss_{term.key}"] = total * weight
             for name, value in values.items():
-                value = value.detach()
-                if value.numel() == 1:
-                    out[f"{term.key}.{name}"] = value.reshape(())
-                else:
-                    for j, item in enumerate(value.flatten()):
-                        out[f"{term.key}.{name}.{j}"] = item
+                out[f"{term.key}.{name}"] = value.detach().reshape(())
             out[f"weight.{term.key}"] = torch.tensor(weight, dtype=total.dtype)
         return out
 

@@ -39,6 +39,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from gaussedit.cameras.camera import Cameras
+from gaussedit.contracts import check_noise_prediction, component_boundary
 from gaussedit.errors import ConfigError
 from gaussedit.protocols import DiffusionModel, Prompt
 from gaussedit.registry.spec import BuildContext, ComponentSpec
@@ -191,6 +192,7 @@ def guided_noise(
     cameras: Cameras,
     context: dict[str, Any] | None,
     scale: float,
+    name: str = "model",
 ) -> Tensor:
     """ε̂ with classifier-free guidance from ONE denoiser call on [uncond; cond] (only cond when ``scale`` = 1).
 
@@ -206,22 +208,29 @@ def guided_noise(
         cameras: the B cameras at the model resolution (:func:`model_cameras`).
         context: scene facts for the denoiser.
         scale: the guidance scale s: ε̂ = ε_u + s (ε_c − ε_u).
+        name: the model's entry-point name, blamed when the denoiser's output breaks its contract
+            (:func:`gaussedit.contracts.check_noise_prediction`).
 
     Returns:
         (B, c, h, w) ε̂, in the denoiser's output dtype.
     """
     denoiser = model.denoiser
     if scale == 1.0:
-        return denoiser.predict_noise(noisy, timesteps, cond, cameras=cameras, context=context)
+        with component_boundary("model", name):
+            return check_noise_prediction(denoiser.predict_noise(noisy, timesteps, cond, cameras=cameras,
+                                                                 context=context), noisy)  # fmt: skip
     if uncond is None:
         raise ValueError(f"classifier-free guidance with scale {scale} needs the unconditional encoding")
+    doubled = torch.cat([noisy, noisy])
     eps = denoiser.predict_noise(
-        torch.cat([noisy, noisy]),
+        doubled,
         torch.cat([timesteps, timesteps]),
         torch.cat([uncond, cond]),
         cameras=Cameras.cat([cameras, cameras]),
         context=context,
     )
+    with component_boundary("model", name):
+        check_noise_prediction(eps, doubled)
     eps_uncond, eps_cond = eps.chunk(2)
     return classifier_free_guidance(eps_uncond, eps_cond, scale)
 
@@ -352,7 +361,7 @@ class ScoreDistillation:
         if scale != 1.0:
             uncond = self.encode_text(prompt.negative).to(noisy.device)
             uncond = uncond.expand(b, *uncond.shape[1:])
-        return guided_noise(self.model, noisy, timesteps, cond, uncond, cams, context, scale)
+        return guided_noise(self.model, noisy, timesteps, cond, uncond, cams, context, scale, self.config.model)
 
     # ------------------------------------------------------------------ evaluation
     def compute(

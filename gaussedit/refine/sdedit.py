@@ -233,7 +233,8 @@ class SDEditRefiner:
             t = torch.full((n,), int(timestep), dtype=torch.int64, device=noisy.device)
             c = cond.expand(n, *cond.shape[1:])
             u = None if uncond is None else uncond.expand(n, *uncond.shape[1:])
-            eps = guided_noise(self.model, noisy[i:j], t, c, u, cams[i:j], _slice_context(context, b, i, j), scale)
+            eps = guided_noise(self.model, noisy[i:j], t, c, u, cams[i:j], _slice_context(context, b, i, j), scale,
+                               self.config.model)  # fmt: skip
             parts.append(eps.to(noisy.dtype))
         return torch.cat(parts)
 

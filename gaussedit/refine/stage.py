@@ -36,6 +36,7 @@ import torch
 from torch import Tensor
 
 from gaussedit.cameras.camera import Cameras
+from gaussedit.contracts import check_refined_images, component_boundary
 from gaussedit.errors import ConfigError
 from gaussedit.refine.losses import l1_distance, reconstruction_loss
 from gaussedit.run import checkpoint as ckpt
@@ -252,17 +253,11 @@ class RefineStage:
         strength = self.strength
         outs = []
         for i in range(0, len(cameras), chunk):
-            cams = cameras[i : i + chunk]
-            outs.append(
-                ctx.refiner.refine(
-                    renders[i : i + chunk],
-                    ctx.prompts.local,
-                    cams,
-                    strength=float(strength),
-                    generator=generator,
-                    context=ctx.context_for("local", cams),
-                ).to(renders.dtype)  # fmt: skip
-            )
+            cams, images = cameras[i : i + chunk], renders[i : i + chunk].detach()
+            with component_boundary("refiner", ctx.config.refiner.name):
+                refined = ctx.refiner.refine(images, ctx.prompts.local, cams, strength=float(strength),
+                                             generator=generator, context=ctx.context_for("local", cams))  # fmt: skip
+                outs.append(check_refined_images(refined, images))
             refiner = describe_component("refiner", ctx.config.refiner)
             self.numerics.check_values(self.step, "targets", outs[-1], refiner)
         return torch.cat(outs)

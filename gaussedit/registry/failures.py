@@ -48,7 +48,13 @@ class PluginFailure(Exception):
 
     @classmethod
     def raised(cls, plugin: PluginInfo, error: BaseException, during: str, suffix: str = "") -> "PluginFailure":
-        """``<describe(plugin)> raised <error_line(error)><suffix>``."""
+        """``<describe(plugin)> raised <error_line(error)><suffix>``; ``during`` "build": ``failed to build:``;
+        "output" (a :class:`~gaussedit.contracts.ContractViolation`): ``broke its output contract [check]: what;
+        fix``, the conformance kit's line."""
+        if during == "output":
+            check = getattr(error, "check", "output")
+            what = " ".join(str(error).split())
+            return cls(f"{describe(plugin)} broke its output contract [{check}]: {what}{suffix}", plugin, error, during)
         verb = "failed to build:" if during == "build" else "raised"
         return cls(f"{describe(plugin)} {verb} {error_line(error)}{suffix}", plugin, error, during)
 

@@ -83,6 +83,11 @@ class Registry:
             raise PluginError(f"{kind} {name!r} from {info.distribution or 'an unknown distribution'} is broken: {info.error}")
         return self._specs[key]
 
+    def info(self, kind: str, name: str) -> PluginInfo:
+        """The :class:`PluginInfo` of ``kind``/``name`` (its distribution and version; loaded on first use)."""
+        self.spec(kind, name)
+        return self._infos[(kind, name)]
+
     def validate(self, kind: str, name: str, params: Mapping[str, Any] | None = None, *, where: str | None = None) -> Any:
         """Validate ``params`` against the component's config dataclass; return the config instance."""
         spec = self.spec(kind, name)

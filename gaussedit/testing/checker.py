@@ -15,6 +15,8 @@ import torch
 from torch import Tensor
 
 from gaussedit.cameras.camera import Cameras
+from gaussedit.contracts import ContractViolation, shape_of
+from gaussedit.contracts import check_tensor as tensor_contract
 from gaussedit.errors import ConfigError, PluginError
 from gaussedit.registry import HOOKS_GROUP, KINDS, BuildContext, ComponentSpec, Registry
 from gaussedit.testing.fixtures import (
@@ -110,6 +112,14 @@ class _Checker:
     def fail(self, check: str, message: str) -> None:
         raise ConformanceError(f"{self.where} [{check}]: {message}")
 
+    def holds(self, contract: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+        """Run one of :mod:`gaussedit.contracts`' checks (the ones a run makes too); a violation fails the check it
+        names with its line."""
+        try:
+            return contract(*args, **kwargs)
+        except ContractViolation as violation:
+            self.fail(violation.check, violation.message)
+
     def passed(self, check: str) -> None:
         if check not in self.report.checks:
             self.report.checks.append(check)
@@ -121,6 +131,8 @@ class _Checker:
             yield
         except ConformanceError:
             raise
+        except ContractViolation as violation:
+            self.fail(violation.check, violation.message)
         except Exception as exc:  # noqa: BLE001 - the component raised: report it as this check's failure
             what = f" while {doing}" if doing else ""
             self.fail(name, f"raised {type(exc).__name__}{what}: {_first_line(exc)}")
@@ -153,8 +165,7 @@ def _first_line(exc: BaseException) -> str:
     return text.splitlines()[0] if text else "no message"
 
 
-def _shape(t: Any) -> str:
-    return str(tuple(t.shape)) if isinstance(t, Tensor) else type(t).__name__
+_shape = shape_of
 
 
 def _resolve(c: _Checker | None, kind: str, spec_or_name: Any, params: Mapping[str, Any] | None,
@@ -280,13 +291,7 @@ def _check_unchanged(c: _Checker, check: str, before: dict[str, Tensor], obj: An
 
 def _check_tensor(c: _Checker, check: str, value: Any, what: str, shape: tuple[int, ...] | None = None, *,
                   floating: bool = True, fix: str = "") -> Tensor:  # fmt: skip
-    fix = f"; {fix}" if fix else ""
-    if not isinstance(value, Tensor):
-        c.fail(check, f"{what} is a {type(value).__name__}, not a torch.Tensor{fix}")
-    if shape is not None and tuple(value.shape) != tuple(shape):
-        c.fail(check, f"{what} has shape {_shape(value)}, expected {tuple(shape)}{fix}")
-    if floating and not value.is_floating_point():
-        c.fail(check, f"{what} has dtype {value.dtype}, expected a floating dtype{fix}")
+    c.holds(tensor_contract, check, value, what, shape, floating=floating, fix=fix)
     if floating and not bool(torch.isfinite(value).all()):
         c.fail(f"{check}-finite", f"{what} has NaN or inf values; outputs must be finite (check divisions by "
                                   "1 - alpha_bar, logs and normalisations)")

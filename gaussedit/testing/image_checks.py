@@ -9,6 +9,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from gaussedit.contracts import check_refined_images
 from gaussedit.registry import ComponentSpec, Registry
 from gaussedit.testing.checker import (
     ConformanceReport,
@@ -68,12 +69,7 @@ def check_refiner(
             out = call(refiner)
         _check_tensor(c, "refine", out, "the refined images", tuple(images.shape),
                       fix="return (B, H, W, 3) images of the input's size")  # fmt: skip
-        if out.dtype != images.dtype or out.device != images.device:
-            c.fail("refine", f"refined images are {out.dtype} on {out.device}; return the input's dtype and device")
-        if float(out.min()) < -1e-6 or float(out.max()) > 1 + 1e-6:
-            c.fail("refine", f"refined images span [{float(out.min()):.4g}, {float(out.max()):.4g}]; clamp to [0, 1]")
-        if out.requires_grad:
-            c.fail("refine", "refined images carry a gradient; refine under torch.no_grad() and return plain targets")
+        c.holds(check_refined_images, out, images)
     if not torch.equal(images, original):
         c.fail("refine-inputs", "refine modified the input images in place; work on a copy")
     c.passed("refine-inputs")

@@ -9,6 +9,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from gaussedit.contracts import check_guidance_output, check_noise_prediction
 from gaussedit.registry import ComponentSpec, Registry
 from gaussedit.testing.checker import (
     ConformanceReport,
@@ -135,9 +136,7 @@ def check_model(
     with c.check("denoiser", f"predict_noise on noisy {tuple(noisy.shape)}"):
         with c.global_rng("denoiser-leaves-global-rng", "denoiser.predict_noise"):
             eps = predict(model)
-        if isinstance(eps, Tensor) and tuple(eps.shape) != tuple(noisy.shape):
-            c.fail("denoiser-shape", f"the denoiser returned shape {_shape(eps)} for noisy {_shape(noisy)}; "
-                                     "predict_noise must return the noisy input's shape (the ε-prediction)")
+        c.holds(check_noise_prediction, eps, noisy)
         _check_tensor(c, "denoiser", eps, "predict_noise(noisy, timesteps, conditioning)",
                       fix="return the (B, c, h, w) ε-prediction")  # fmt: skip
     c.passed("denoiser-shape")
@@ -207,19 +206,10 @@ def check_guidance(
         images = random_images(batch, TINY_RESOLUTION, seed=2, requires_grad=True)
         out = gd(images, Prompt(DEFAULT_PROMPT), cameras, timestep_range=(0.02, 0.98), generator=_gen(3),
                  context=scene_context(batch))  # fmt: skip
-        if not isinstance(out, Mapping):
-            c.fail("guidance-output", f"the guidance returned a {type(out).__name__}; return a dict of scalar tensors")
+        c.holds(check_guidance_output, out)  # what a run checks too: a dict of scalars, a loss_* term, a gradient
         for key, value in out.items():
             _check_tensor(c, "guidance-output", value, f"term {key!r}", fix="every term must be a finite tensor")
-            if value.numel() != 1:
-                c.fail("guidance-output", f"term {key!r} has shape {_shape(value)}; every term must be a scalar")
-        losses = [v for k, v in out.items() if str(k).startswith("loss_")]
-        if not losses:
-            c.fail("guidance-output", f"no 'loss_*' term among {sorted(out)}; name the optimised terms loss_<name>")
-        total = sum(losses)
-        if not total.requires_grad:
-            c.fail("guidance-gradient", "the loss terms carry no gradient w.r.t. the images; compute them from the "
-                                        "images differentiably (the edit optimises the Gaussians through them)")
+        total = sum(v for k, v in out.items() if str(k).startswith("loss_"))
         total.backward()
         grad = images.grad
         if grad is None or not bool(torch.isfinite(grad).all()) or not bool(grad.abs().sum() > 0):

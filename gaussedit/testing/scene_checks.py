@@ -10,6 +10,7 @@ import torch
 from torch import Tensor
 
 from gaussedit.cameras.camera import Cameras
+from gaussedit.contracts import RENDER_FIX, check_alpha_range, check_render_output, check_sampled_cameras
 from gaussedit.registry import ComponentSpec, Registry
 from gaussedit.testing.checker import (
     ConformanceReport,
@@ -73,19 +74,10 @@ def check_renderer(
     with c.check("render", f"rasterizing 48 Gaussians into 2 cameras of {size} px"):
         with c.global_rng("call-leaves-global-rng", "rasterize"):
             out = render(renderer, gs)
-        if not (isinstance(out, tuple) and len(out) == 3):
-            c.fail("render", f"rasterize returned {type(out).__name__}; return (renders, alphas, meta)")
-        rgb, alpha, meta = out
-        fix = "renders are (C, H, W, 3) and alphas (C, H, W, 1), channel last like gsplat"
-        _check_tensor(c, "render", rgb, "renders", (n_cams, size, size, 3), fix=fix)
-        _check_tensor(c, "render", alpha, "alphas", (n_cams, size, size, 1), fix=fix)
-        if not isinstance(meta, Mapping):
-            c.fail("render", f"meta is a {type(meta).__name__}; return a dict (possibly empty)")
-        if rgb.dtype != gs["means"].dtype:
-            c.fail("render", f"renders have dtype {rgb.dtype} for float32 inputs; render in the inputs' dtype")
-        if float(alpha.min()) < -1e-5 or float(alpha.max()) > 1 + 1e-5:
-            lo, hi = float(alpha.min()), float(alpha.max())
-            c.fail("render", f"alphas span [{lo:.4g}, {hi:.4g}]; they must be in [0, 1]")
+        rgb, alpha, _ = c.holds(check_render_output, out, n_cams, size, size, 3, gs["means"].dtype)
+        _check_tensor(c, "render", rgb, "renders", fix=RENDER_FIX)  # finite
+        _check_tensor(c, "render", alpha, "alphas", fix=RENDER_FIX)
+        c.holds(check_alpha_range, alpha)
         if float(alpha.max()) < 0.05:
             c.fail("render", "nothing was drawn (max alpha < 0.05) for Gaussians at the origin in front of every "
                              "camera; check the projection (OpenCV world-to-camera viewmats, pinhole Ks)")
@@ -230,10 +222,7 @@ def check_view_sampler(
     with c.check("sample", f"sampling {batch} cameras"):
         with c.global_rng("call-leaves-global-rng", "sample"):
             cams = sample(sampler)
-        if not isinstance(cams, Cameras):
-            c.fail("sample", f"sample returned a {type(cams).__name__}; return gaussedit.cameras.Cameras")
-        if len(cams) != batch:
-            c.fail("sample", f"sample({batch}) returned {len(cams)} cameras; return exactly batch cameras")
+        c.holds(check_sampled_cameras, cams, batch)
         vm = _check_tensor(c, "sample", cams.viewmats, "viewmats", (batch, 4, 4)).to(torch.float64)
         Ks = _check_tensor(c, "sample", cams.Ks, "Ks", (batch, 3, 3)).to(torch.float64)
         R = vm[:, :3, :3]

@@ -22,7 +22,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("config",),
     ("registry",),
     ("cameras",),
-    ("scene", "protocols"),
+    ("scene", "protocols", "contracts"),
     ("io", "samplers", "render", "run"),
     ("concepts",),
     ("models",),

@@ -10,6 +10,7 @@ import pytest
 import torch
 from guidance_helpers import ring_cameras
 
+from gaussedit.contracts import ContractViolation
 from gaussedit.errors import ConfigError
 from gaussedit.guidance.color_prior import ColorPrior, ColorPriorConfig
 from gaussedit.guidance.compose import ComposeGuidance, Term
@@ -179,8 +180,19 @@ def test_a_term_without_a_loss_is_refused():
         def __call__(self, images, prompt, cameras, **kwargs):
             return {"brightness": images.mean()}
 
-    with pytest.raises(ConfigError, match=r"term 'n' \(guidance 'noloss'\) returned no 'loss_\*' value"):
+    with pytest.raises(ContractViolation, match=r"no 'loss_\*' term among \['brightness'\]") as caught:
         call(ComposeGuidance([Term("n", "noloss", NoLoss())]), images())
+    assert caught.value.component == ("guidance", "noloss")  # the term's own guidance is blamed
+
+
+def test_a_term_with_a_vector_loss_is_blamed_on_its_guidance():
+    class VectorLoss(_Plain):
+        def __call__(self, images, prompt, cameras, **kwargs):
+            return {"loss_hue": images.mean(dim=(1, 2, 3))}
+
+    with pytest.raises(ContractViolation, match=r"term 'loss_hue' has shape \(2,\); every term must be a scalar") as caught:
+        call(ComposeGuidance([Term("h", "hue-pull", VectorLoss())]), images(2))
+    assert caught.value.component == ("guidance", "hue-pull") and caught.value.check == "guidance-output"
 
 
 # ---------------------------------------------------------------------------------------------- color-prior
