@@ -171,12 +171,19 @@ def _deepcopy(mapping: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def scene_context(
-    batch: int, *, center: Sequence[float] = (0.0, 0.0, 0.0), half_extent: float = 0.6, dtype=torch.float32
+    batch: int,
+    *,
+    center: Sequence[float] = (0.0, 0.0, 0.0),
+    half_extent: float = 0.6,
+    dtype=torch.float32,
+    size: int | tuple[int, int] | None = None,
 ) -> dict[str, Any]:
-    """A ``context`` dict with the scene frame (:data:`gaussedit.protocols.SCENE_CONTEXT_KEYS`) and a white
-    ``background_color``, as the edit engine passes it on a local step. ``batch`` is unused (kept for symmetry)."""
-    del batch
-    return {
+    """A ``context`` dict as the edit engine passes it: the scene frame (:data:`gaussedit.protocols.SCENE_CONTEXT_KEYS`),
+    ``iteration`` 0 and a white ``background_color`` (a local step); with ``size``, also what a global step gives a
+    guidance that names them in ``context_keys``: ``background_images`` (batch, H, W, 3) in [0, 1] (a seeded
+    grey-green ground under a white sky) and ``background_depths`` (batch, H, W, 1), 0 on the sky; ``size`` is
+    H = W or (H, W)."""
+    context: dict[str, Any] = {
         "object_center": torch.tensor(center, dtype=dtype),
         "object_half_extents": torch.full((3,), float(half_extent), dtype=dtype),
         "object_rotation": torch.eye(3, dtype=dtype),
@@ -184,6 +191,16 @@ def scene_context(
         "iteration": 0,
         "background_color": torch.ones(3, dtype=dtype),
     }
+    if size is not None:
+        h, w = (size, size) if isinstance(size, int) else size
+        rows = torch.arange(h, dtype=dtype).view(1, h, 1, 1).expand(batch, h, w, 1)
+        ground = rows >= h // 2
+        g = torch.Generator().manual_seed(7)
+        texture = 0.35 + 0.1 * torch.rand(batch, h, w, 3, generator=g, dtype=dtype)
+        context["background_images"] = torch.where(ground, texture * torch.tensor([0.8, 1.0, 0.8], dtype=dtype),
+                                                   torch.ones((), dtype=dtype))  # fmt: skip
+        context["background_depths"] = torch.where(ground, 2.0 + rows / h, torch.zeros((), dtype=dtype))
+    return context
 
 
 def random_images(batch: int, size: int = 32, seed: int = 0, *, requires_grad: bool = False) -> Tensor:

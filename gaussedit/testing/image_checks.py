@@ -62,7 +62,7 @@ def check_refiner(
 
     def call(r: Any) -> Tensor:
         return r.refine(images, Prompt(DEFAULT_PROMPT), cameras, strength=0.5, generator=_gen(3),
-                        context=scene_context(batch))  # fmt: skip
+                        context=scene_context(batch, size=TINY_RESOLUTION))  # fmt: skip
 
     with c.check("refine", f"refining {batch} images of {TINY_RESOLUTION} px at strength 0.5"):
         with c.global_rng("call-leaves-global-rng", "refine"):

@@ -126,7 +126,7 @@ def check_model(
     timesteps = torch.linspace(0, T - 1, batch).round().to(torch.int64)
     conditioning = cond[torch.arange(batch) % 2]
     cameras = make_cameras(batch, size=w).resized(w, h)
-    context = scene_context(batch)
+    context = scene_context(batch, size=(h, w))  # every key a global step can give, backgrounds included
     inputs = (noisy.clone(), timesteps.clone(), conditioning.clone())
     before = _snapshot(model)
 
@@ -152,7 +152,7 @@ def check_model(
         images = random_images(batch, TINY_RESOLUTION, seed=2, requires_grad=True)
         sds = ScoreDistillation(model, SDSConfig(cfg_scale=7.5))
         out = sds(images, Prompt(DEFAULT_PROMPT), make_cameras(batch, TINY_RESOLUTION),
-                  timestep_range=(0.02, 0.98), generator=_gen(3), context=scene_context(batch))  # fmt: skip
+                  timestep_range=(0.02, 0.98), generator=_gen(3), context=scene_context(batch, size=TINY_RESOLUTION))  # fmt: skip
         loss = out["loss_sds"]
         _check_tensor(c, "sds-backward", loss, "the SDS loss", ())
         loss.backward()
@@ -205,7 +205,7 @@ def check_guidance(
     def call(gd: Any) -> tuple[dict[str, Tensor], Tensor]:
         images = random_images(batch, TINY_RESOLUTION, seed=2, requires_grad=True)
         out = gd(images, Prompt(DEFAULT_PROMPT), cameras, timestep_range=(0.02, 0.98), generator=_gen(3),
-                 context=scene_context(batch))  # fmt: skip
+                 context=scene_context(batch, size=TINY_RESOLUTION))  # fmt: skip
         c.holds(check_guidance_output, out)  # what a run checks too: a dict of scalars, a loss_* term, a gradient
         for key, value in out.items():
             _check_tensor(c, "guidance-output", value, f"term {key!r}", fix="every term must be a finite tensor")

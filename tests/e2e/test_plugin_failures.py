@@ -191,3 +191,28 @@ def test_a_component_raising_mid_loop_names_itself_and_resumes(tmp_path, monkeyp
     reg = Registry([*installed, EntryPoint("mid-boom", "mid_boom:SPEC", "gaussedit.guidance")])
     result = run_edit(demo_scene.gaussians, cfg, registry=reg, resume=out)
     assert result.report["status"] == "finished" and result.report["iterations"]["resumed_from"] == 2
+
+
+def test_a_hook_raising_at_edit_end_keeps_the_finished_outputs(tmp_path, monkeypatch, demo_scene):
+    """docs/hooks.md: the outputs of the finished edit stay; the run counts as failed (report rewritten)."""
+    from importlib.metadata import EntryPoint, entry_points
+
+    from gaussedit.edit import load_edit_config, run_edit
+    from gaussedit.registry import KINDS, Registry
+    from gaussedit.registry.failures import PluginFailure
+
+    (tmp_path / "end_boom.py").write_text(
+        "from gaussedit.registry import hookimpl\n\n@hookimpl\ndef gaussedit_edit_end(report):\n"
+        "    raise RuntimeError('late')\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    installed = [ep for group in KINDS.values() for ep in entry_points(group=group)]
+    reg = Registry([*installed, EntryPoint("end-boom", "end_boom", "gaussedit.hooks")])
+    cfg = load_edit_config("mock", SMALL, roi=demo_scene.roi_spec, prompt="a red sphere", iterations=2)
+    out = tmp_path / "out"
+    with pytest.raises(PluginFailure, match=r"^hook 'end-boom' \(unknown distribution\) raised RuntimeError: late"):
+        run_edit(demo_scene.gaussians, cfg, registry=reg, out_dir=out)
+    assert (out / "edited.ply").stat().st_size > 0 and (out / "after.png").is_file()
+    report = json.loads((out / "report.json").read_text())
+    assert report["status"] == "failed" and report["error"]["plugin"]["name"] == "end-boom"
+    assert report["iterations"]["total"] == 2 and len(report["loss_curve"]["loss"]) == 2
