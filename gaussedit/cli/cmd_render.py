@@ -49,7 +49,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--frames", type=int, default=36, help="turntable: frames in one turn (default 36)")
     p.add_argument("--fps", type=finite_float, default=12.0, help="turntable: frames per second (default 12)")
     p.add_argument(
-        "--background", default="0,0,0", help="background colour as R,G,B in [0, 1] (default 0,0,0)"
+        "--background", default="1,1,1",
+        help="background colour as R,G,B in [0, 1] (default 1,1,1: white, as behind the edit's previews and renders)",
     )
     p.add_argument("--force", action="store_true", help="write into OUT even if it already holds PNG files, and "
                    "replace an existing --turntable file")  # fmt: skip
