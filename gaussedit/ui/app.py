@@ -404,8 +404,8 @@ def serve(config: UiConfig, *, out: Any = None) -> int:
     try:  # the page is served from here on: a Ctrl-C may come as soon as the URL is out
         print(editor.url, file=stream, flush=True)
         logger.info("gaussedit ui: open %s in a browser; Ctrl-C stops", editor.url)
-        while True:
-            time.sleep(3600)
+        while True:  # short sleeps: a Ctrl-C the kernel hands to another thread (viser's, a worker's) sets Python's
+            time.sleep(0.25)  # flag without waking a long sleep, and is acted on only at the next wake-up
     except KeyboardInterrupt:
         logger.info("stopping the editor")
     finally:

@@ -15,14 +15,20 @@ from __future__ import annotations
 
 import logging
 import time
+from typing import Callable
 
 import torch
 
 logger = logging.getLogger(__name__)
 
+SPECIALIZATIONS = 14
+"""What :func:`warm_up` compiles: 3 colour layouts in each of RGB, RGB+ED, RGB+D, plain colours in ED and D, and
+the frozen-rows one-pass prefix render."""
 
-def warm_up() -> float:
-    """Run every specialization the renderer uses; return the seconds it took."""
+
+def warm_up(progress: Callable[[str], None] | None = None) -> float:
+    """Run every specialization the renderer uses; return the seconds it took. ``progress`` is called with the
+    name of each specialization as it starts (a cold one compiles for seconds to tens of seconds)."""
     from gaussedit_cpu.renderer import CpuRenderer, CpuRendererConfig, build_renderer
 
     start = time.perf_counter()
@@ -39,6 +45,8 @@ def warm_up() -> float:
                                (torch.randn(n, 4, 3, generator=g), 1)):  # fmt: skip
             if mode in ("ED", "D") and colors.shape[-1] != 3:
                 continue
+            if progress is not None:
+                progress(f"{mode}, {'SH degree 1' if degree else f'{colors.shape[-1]} colour channels'}")
             params = [t.clone().requires_grad_() for t in (*base, colors)]
             d = 0 if mode in ("ED", "D") else (3 if colors.ndim == 3 else colors.shape[-1])
             backgrounds = torch.rand(2, d, generator=g) if d else None
@@ -47,6 +55,8 @@ def warm_up() -> float:
             )
             (renders.sum() + alphas.sum()).backward()
     # frozen rows, and the edit engine's render of all Gaussians with the frozen prefix alone in the same pass
+    if progress is not None:
+        progress("frozen rows and the one-pass prefix render")
     one_pass = build_renderer(CpuRendererConfig(one_pass_prefix=True))
     params = [t.clone().requires_grad_() for t in (*base, torch.randn(n, 4, 3, generator=g))]
     (main, _, _), _ = one_pass.rasterize_with_prefix(
@@ -59,7 +69,15 @@ def warm_up() -> float:
 
 def main() -> None:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    logger.info("gaussedit-cpu: kernels compiled and cached in %.1f s", warm_up())
+    logger.info("gaussedit-cpu: compiling the CPU renderer's kernels once (a minute or two on 2 cores; every later "
+                "run loads them from numba's cache in under a second)")
+    count = [0]
+
+    def progress(what: str) -> None:
+        count[0] += 1
+        logger.info("gaussedit-cpu: [%d/%d] %s", count[0], SPECIALIZATIONS, what)
+
+    logger.info("gaussedit-cpu: kernels compiled and cached in %.1f s", warm_up(progress))
 
 
 if __name__ == "__main__":
