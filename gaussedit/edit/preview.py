@@ -5,9 +5,10 @@ up axis in the log and the report.
   the scene (``scene.cameras``, e.g. a 3DGS training output's ``cameras.json``), ``edit.preview.views`` of them:
   those that see the ROI centre (in front of the camera, inside the middle 90% of the image), ordered by azimuth
   about the up axis and evenly chosen, rendered at ``edit.preview.width`` and the height that keeps their aspect.
-  Otherwise (no cameras, none sees the ROI, ``cameras = "orbit"``) an orbit around the ROI about the view
-  sampler's up axis: evenly spaced azimuths at ``elevation_deg``, ``fov_deg``, ``radius_factor`` x the ROI's radius
-  scale.
+  Otherwise (no cameras, none sees the ROI, ``cameras = "orbit"``) an orbit about the view sampler's up axis
+  around the ROI and what stands in its footprint above and below it (:func:`preview_frame`: the whole plant
+  whose pot the ROI holds, not a view cut at the ROI's top): evenly spaced azimuths at ``elevation_deg``,
+  ``fov_deg``, ``radius_factor`` x that frame's radius scale.
 * **Turntable** (:func:`write_turntable`): ``edit.preview.turntable_frames`` views on that orbit (whatever the
   preview views are), the input scene on the left and the edited one on the right with a 2-pixel white divider,
   at ``turntable_fps``, as H.264 ``turntable.mp4`` (:mod:`gaussedit.io.video`).
@@ -23,9 +24,11 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import torch
+from torch import Tensor
 
 from gaussedit.cameras.camera import Cameras
 from gaussedit.run.folder import TURNTABLE_FILE
+from gaussedit.scene.gaussians import Gaussians
 
 if TYPE_CHECKING:
     from gaussedit.edit.context import EditContext
@@ -48,7 +51,8 @@ class PreviewConfig:
         width, height: pixels per view (with scene cameras: ``width``, and the height that keeps their aspect).
         elevation_deg: camera elevation above the ROI centre.
         fov_deg: horizontal field of view.
-        radius_factor: camera distance = factor x ROI radius scale.
+        radius_factor: camera distance = factor x the framed radius scale (the ROI's, stretched over what stands
+            in its footprint; :func:`preview_frame`).
         columns: views per grid row.
         cameras: ``"auto"``: ``views`` evenly chosen cameras of ``scene.cameras`` (those that see the ROI centre,
             in azimuth order) when there are any, else the orbit; ``"orbit"``: always the orbit.
@@ -72,13 +76,50 @@ class PreviewConfig:
     turntable_fps: float = 12.0
 
 
+FRAME_REACH = 2.0
+"""How far above and below the ROI (in ROI heights) the preview frame follows what stands in its footprint."""
+
+
+def preview_frame(roi: Any, scene: Gaussians, up_axis: str) -> tuple[Tensor, float]:
+    """(centre (3,), radius scale) the preview orbit frames: the ROI, stretched along the up axis over the opaque
+    Gaussians standing in its footprint (the plant above a pot the ROI holds, the table under a vase), up to
+    :data:`FRAME_REACH` ROI heights above and below it. The ROI alone when nothing stands there.
+
+    The footprint: points whose projection onto the ROI centre's horizontal plane the ROI contains. Heights are the
+    2nd and 98th percentiles of those with opacity >= 0.2, so floaters do not stretch the frame.
+    """
+    from gaussedit.scene.up_axis import axis_vector
+
+    center = roi.center.detach().to(torch.float64).cpu()
+    up = torch.tensor(axis_vector(up_axis), dtype=torch.float64)
+    lo, hi = (b.detach().to(torch.float64).cpu() for b in roi.world_bounds())
+    half_height = float((hi - lo).abs() @ up.abs()) / 2
+    radius = float(roi.radius_scale)
+    means = scene.means.detach().to(torch.float64).cpu()
+    heights = (means - center) @ up
+    flat = means - heights[:, None] * up
+    opaque = torch.sigmoid(scene.opacity_logits.detach()).cpu() >= 0.2
+    standing = roi.contains(flat.to(roi.center.dtype)).cpu() & opaque
+    if int(standing.sum()) < 8 or half_height <= 0:
+        return roi.center.detach(), radius
+    reach = half_height * (1 + FRAME_REACH)
+    found = heights[standing]
+    top = min(max(float(torch.quantile(found, 0.98)), half_height), reach)
+    bottom = max(min(float(torch.quantile(found, 0.02)), -half_height), -reach)
+    across = max(radius**2 - half_height**2, 0.0) ** 0.5
+    framed = center + up * (top + bottom) / 2
+    return framed.to(roi.center), float((across**2 + ((top - bottom) / 2) ** 2) ** 0.5)
+
+
 def orbit_preview_cameras(ctx: "EditContext", views: int) -> Cameras:
-    """``views`` cameras on the preview orbit around the ROI, about the ctx's up axis."""
+    """``views`` cameras on the preview orbit about the ctx's up axis, around the ROI and what stands in its
+    footprint (:func:`preview_frame`)."""
     from gaussedit.cameras.orbit import orbit_views
 
     p = ctx.config.edit.preview
+    center, scale = preview_frame(ctx.roi, ctx.input_scene, ctx.up_axis)
     return orbit_views(
-        views, center=ctx.roi.center.to(ctx.dtype), radius=p.radius_factor * ctx.roi.radius_scale,
+        views, center=center.to(ctx.dtype), radius=p.radius_factor * scale,
         elevation_deg=p.elevation_deg, fov_deg=p.fov_deg, width=p.width, height=p.height, up_axis=ctx.up_axis,
     )  # fmt: skip
 
