@@ -7,6 +7,7 @@ import io
 import math
 import os
 import re
+import signal
 import subprocess
 import sys
 import time
@@ -307,9 +308,10 @@ def test_ui_refuses_bad_flags_in_one_line(capsys, tmp_path):
 @pytest.mark.slow
 def test_ui_prints_its_url_on_stdout_and_serves_the_page(tmp_path):
     pytest.importorskip("viser")
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONFAULTHANDLER": "1"}  # SIGABRT dumps every thread's stack
     proc = subprocess.Popen(
         [sys.executable, "-m", "gaussedit", "ui", "--port", "0", "--workspace", str(tmp_path / "ws")],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
     )  # fmt: skip
     try:
         url = proc.stdout.readline().strip()
@@ -324,7 +326,12 @@ def test_ui_prints_its_url_on_stdout_and_serves_the_page(tmp_path):
                 assert time.monotonic() < deadline
                 time.sleep(0.2)
         proc.send_signal(2)  # Ctrl-C
-        out, err = proc.communicate(timeout=120)  # generous: a loaded CI machine, not a speed check
+        try:
+            out, err = proc.communicate(timeout=120)  # generous: a loaded CI machine, not a speed check
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGABRT)  # faulthandler: where every thread is stuck
+            _, err = proc.communicate(timeout=30)
+            pytest.fail(f"gaussedit ui did not stop within 120 s of a Ctrl-C; its threads:\n{err[-6000:]}")
     finally:
         if proc.poll() is None:
             proc.kill()
