@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import signal
 import sys
 import threading
-import time
 from dataclasses import replace
 from typing import Any
 
@@ -401,16 +401,36 @@ def serve(config: UiConfig, *, out: Any = None) -> int:
         logger.warning("listening on %s: anyone who can reach this address can use the editor (it has no login)",
                        config.host)  # fmt: skip
     stream = sys.stdout if out is None else out
+    stop = threading.Event()
+    previous = _stop_on_sigint(stop)
     try:  # the page is served from here on: a Ctrl-C may come as soon as the URL is out
         print(editor.url, file=stream, flush=True)
         logger.info("gaussedit ui: open %s in a browser; Ctrl-C stops", editor.url)
-        while True:  # short sleeps: a Ctrl-C the kernel hands to another thread (viser's, a worker's) sets Python's
-            time.sleep(0.25)  # flag without waking a long sleep, and is acted on only at the next wake-up
+        while not stop.wait(0.25):
+            pass
+        logger.info("stopping the editor")
     except KeyboardInterrupt:
         logger.info("stopping the editor")
     finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
         editor.close()
     return 0
+
+
+def _stop_on_sigint(stop: threading.Event) -> Any:
+    """Make Ctrl-C (SIGINT) set ``stop`` in the main thread; the previous handler, or None off the main thread.
+
+    A handler that only sets an event cannot be swallowed on its way (a KeyboardInterrupt raised inside a logging
+    call or a library's ``except BaseException`` can be), and it is installed whatever the process inherited: a
+    parent that ignored or blocked SIGINT (a background job of a script, some test runners' workers) would
+    otherwise leave the editor deaf to it.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: stop.set())
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    return previous
 
 
 __all__ = ["POLL_SECONDS", "Editor", "require_viser", "serve", "start", "up_vector"]
