@@ -62,10 +62,20 @@ def builtin_pipelines() -> list[str]:
     return sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml"))
 
 
+def is_pipeline_file(source: str | Path) -> bool:
+    """Whether ``source`` names a pipeline file (a ``.toml`` path or an existing path) rather than a built-in."""
+    return Path(source).suffix == ".toml" or Path(source).exists()
+
+
+def pipeline_identity(source: str | Path) -> str:
+    """What tells two pipelines apart in an ``extends`` chain: the resolved path of a file, a built-in's name."""
+    return str(Path(source).resolve()) if is_pipeline_file(source) else f"built-in {source}"
+
+
 def read_pipeline_text(source: str | Path) -> tuple[str, str]:
     """The TOML text of a pipeline file path or built-in pipeline name, and a label for messages."""
     path = Path(source)
-    if path.suffix == ".toml" or path.exists():
+    if is_pipeline_file(path):
         if not path.is_file():
             raise ConfigError(f"pipeline file {str(path)!r} does not exist; pass a .toml file or one of: "
                               f"{', '.join(builtin_pipelines())}")
@@ -146,10 +156,61 @@ def apply_overrides(data: dict[str, Any], overrides: Iterable[str]) -> dict[str,
     return out
 
 
+#: How many ``extends`` a pipeline may chain (a file extending a file extending a built-in is 2).
+MAX_EXTENDS_DEPTH = 8
+
+
 def load_pipeline_mapping(source: str | Path, overrides: Iterable[str] = ()) -> tuple[dict[str, Any], str]:
-    """Read a pipeline (file or built-in name), apply ``--set`` overrides, return (mapping, label)."""
+    """Read a pipeline (file or built-in name), resolve its ``extends``, apply ``--set`` overrides, return
+    (mapping, label)."""
+    data, label = read_pipeline_mapping(source)
+    return apply_overrides(data, overrides), label
+
+
+def read_pipeline_mapping(source: str | Path, _chain: tuple[str, ...] = ()) -> tuple[dict[str, Any], str]:
+    """The mapping of a pipeline file or built-in name with its ``extends`` resolved (no overrides), and its label.
+
+    ``extends = "mock"`` (a built-in name, or a ``.toml`` path relative to the extending file's folder) starts
+    from that pipeline and lays this file's keys over it with :func:`merge_pipelines`. Chains are followed up to
+    ``MAX_EXTENDS_DEPTH``; a cycle is a ConfigError naming it.
+    """
     text, label = read_pipeline_text(source)
-    return apply_overrides(parse_toml(text, label), overrides), label
+    data = parse_toml(text, label)
+    if "extends" not in data:
+        return data, label
+    base = data.pop("extends")
+    if not isinstance(base, str) or not base:
+        raise ConfigError(f"{label}: extends: expected a built-in pipeline name or a .toml path, got {base!r}")
+    base_source = base
+    if is_pipeline_file(source) and is_pipeline_file(Path(source).parent / base):
+        base_source = Path(source).parent / base  # a file extends a path relative to its own folder
+    chain, key = (*_chain, pipeline_identity(source)), pipeline_identity(base_source)
+    if key in chain:
+        raise ConfigError(f"{label}: extends {base!r} makes a cycle ({' -> '.join([*chain, key])})")
+    if len(chain) > MAX_EXTENDS_DEPTH:
+        raise ConfigError(f"{label}: more than {MAX_EXTENDS_DEPTH} pipelines chained by extends")
+    try:
+        base_data, _ = read_pipeline_mapping(base_source, chain)
+    except ConfigError as exc:
+        raise ConfigError(f"{label}: extends {base!r}: {exc}") from None
+    return merge_pipelines(base_data, data), label
+
+
+def merge_pipelines(base: Mapping[str, Any], layer: Mapping[str, Any]) -> dict[str, Any]:
+    """``layer`` laid over ``base``: tables merge key by key, every other value (arrays included) replaces.
+
+    A component table whose ``name`` differs from the base table's replaces it whole, since the other component's
+    parameters would not fit the new one (``[guidance] name = "compose"`` over ``mock``'s SDS guidance drops its
+    ``model`` and ``cfg_scale``); a table with the same name, or none, keeps the base's other keys.
+    """
+    out = copy.deepcopy(dict(base))
+    for key, value in layer.items():
+        old = out.get(key)
+        if isinstance(value, Mapping) and isinstance(old, Mapping) and value.get("name", old.get("name")) == old.get("name"):
+            out[key] = merge_pipelines(old, value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
 
 
 def normalize_components(data: Mapping[str, Any], keys: Iterable[str], where: str = "") -> dict[str, Any]:

@@ -6,6 +6,8 @@ folder holding ``scene.ply`` (the small demo scene). Fences say what a block is:
 * ```python: run;
 * ```python notest: an illustration that needs the reader's own files or plugins (a capture folder, an installed
   model); not run;
+* ```python file=PATH: a file of docs/plugins.md's walkthrough, written and run by
+  ``tests/docs/test_plugin_walkthrough.py`` instead;
 * ```python pytest: run, then each ``test_*`` function it defines is called with the gaussedit pytest plugin's
   fixtures, as a plugin author's suite would; ``gaussedit_registry`` there also holds the example plugin's
   ``example-brightness`` guidance under the name the block uses, ``my-guidance``.
@@ -14,42 +16,34 @@ folder holding ``scene.ply`` (the small demo scene). Fences say what a block is:
 from __future__ import annotations
 
 import inspect
-import re
 import sys
 import types
 from pathlib import Path
 
 import pytest
+from markdown_blocks import fenced_blocks
 
 ROOT = Path(__file__).resolve().parents[2]
-FENCE = re.compile(r"^```python(?P<info>[^\n`]*)$")
 
 
 def python_blocks(path: Path) -> list[tuple[int, set[str], str]]:
     """``(first line, fence words, code)`` of each ```python block of a Markdown file."""
-    blocks, lines = [], path.read_text(encoding="utf-8").splitlines()
-    i = 0
-    while i < len(lines):
-        match = FENCE.match(lines[i].strip())
-        if match:
-            start, body = i + 1, []
-            i += 1
-            while i < len(lines) and lines[i].strip() != "```":
-                body.append(lines[i])
-                i += 1
-            blocks.append((start + 1, set(match["info"].split()), "\n".join(body) + "\n"))
-        i += 1
-    return blocks
+    return [(line, set(words), text) for line, lang, words, text in fenced_blocks(path) if lang == "python"]
 
 
 MARKDOWN = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
-DOCS = [p for p in MARKDOWN if any("notest" not in words for _, words, _ in python_blocks(p))]
+def runs_here(words: set[str]) -> bool:
+    return "notest" not in words and not any(w.startswith("file=") for w in words)
+
+
+DOCS = [p for p in MARKDOWN if any(runs_here(words) for _, words, _ in python_blocks(p))]
 
 
 def test_every_fence_word_is_known() -> None:
     for doc in MARKDOWN:
         for line, words, _ in python_blocks(doc):
-            assert words <= {"notest", "pytest"}, f"{doc.name}:{line}: unknown fence words {sorted(words)}"
+            known = {w for w in words if w in ("notest", "pytest") or w.startswith("file=")}
+            assert words == known, f"{doc.name}:{line}: unknown fence words {sorted(words - known)}"
 
 
 @pytest.mark.parametrize("doc", DOCS, ids=[p.name for p in DOCS])
@@ -63,7 +57,7 @@ def test_the_python_blocks_run(doc: Path, tmp_path, monkeypatch, request) -> Non
     monkeypatch.setitem(sys.modules, module.__name__, module)
     namespace = module.__dict__
     for line, words, code in python_blocks(doc):
-        if "notest" in words:
+        if not runs_here(words):
             continue
         exec(compile(code, f"{doc.relative_to(ROOT)}:{line}", "exec"), namespace)  # noqa: S102 - our own docs
         if "pytest" in words:
