@@ -201,7 +201,9 @@ def merge_pipelines(base: Mapping[str, Any], layer: Mapping[str, Any]) -> dict[s
 
     A component table whose ``name`` differs from the base table's replaces it whole, since the other component's
     parameters would not fit the new one (``[guidance] name = "compose"`` over ``mock``'s SDS guidance drops its
-    ``model`` and ``cfg_scale``); a table with the same name, or none, keeps the base's other keys.
+    ``model`` and ``cfg_scale``); a table with the same name, or none, keeps the base's other keys. For the same
+    reason a reference that changes drops the base's parameters of it: ``model = "sd-onnx"`` over ``mock``'s
+    ``model = "mock-shape"`` keeps none of its ``model_params`` (the layer's own ``model_params`` are taken whole).
     """
     out = copy.deepcopy(dict(base))
     for key, value in layer.items():
@@ -210,6 +212,13 @@ def merge_pipelines(base: Mapping[str, Any], layer: Mapping[str, Any]) -> dict[s
             out[key] = merge_pipelines(old, value)
         else:
             out[key] = copy.deepcopy(value)
+    for key, value in layer.items():  # model = "sd-onnx" over "mock-shape" keeps none of mock-shape's model_params
+        params = f"{key}_params"
+        if isinstance(value, str) and base.get(key) not in (None, value) and params in base:
+            if params in layer:
+                out[params] = copy.deepcopy(layer[params])
+            else:
+                out.pop(params)
     return out
 
 

@@ -45,6 +45,16 @@ def test_arrays_replace_and_chains_resolve_relative_to_each_file(tmp_path):
     assert merge_pipelines({"a": {"x": [1, 2], "y": 1}}, {"a": {"x": [3]}}) == {"a": {"x": [3], "y": 1}}
 
 
+def test_another_model_drops_the_base_models_parameters() -> None:
+    base = {"guidance": {"name": "sds", "model": "mock-shape", "cfg_scale": 1.0, "model_params": {"renderer": "cpu"}}}
+    other = merge_pipelines(base, {"guidance": {"model": "sd-onnx"}})
+    assert other["guidance"] == {"name": "sds", "model": "sd-onnx", "cfg_scale": 1.0}
+    given = merge_pipelines(base, {"guidance": {"model": "sd-onnx", "model_params": {"path": "/m"}}})
+    assert given["guidance"]["model_params"] == {"path": "/m"}  # taken whole, not merged with mock-shape's
+    same = merge_pipelines(base, {"guidance": {"model": "mock-shape", "model_params": {"resolution": [32, 32]}}})
+    assert same["guidance"]["model_params"] == {"renderer": "cpu", "resolution": [32, 32]}
+
+
 @pytest.mark.parametrize(
     "files, message",
     [
