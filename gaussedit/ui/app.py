@@ -15,12 +15,14 @@ import logging
 import signal
 import sys
 import threading
+import time
 from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from gaussedit.errors import GaussEditError
+from gaussedit.ui.fields import FieldRefused, NumberField, format_number
 from gaussedit.ui.roi_model import ROI_SHAPES, RoiModel, euler_deg_to_wxyz, wireframe_segments, wxyz_to_euler_deg
 from gaussedit.ui.splats import SplatArrays, splat_arrays
 from gaussedit.ui.state import EditForm, UiConfig, UiSession
@@ -30,7 +32,12 @@ logger = logging.getLogger(__name__)
 POLL_SECONDS = 0.2
 """How often the editor reads the run's files and refreshes the ROI count."""
 
+FIELD_SETTLE_SECONDS = 0.4
+"""How long a ROI field must be still before it is read: typing "500" is not read as "5", then "50"."""
+
 ROI_COLOUR = (255, 170, 0)
+STOPPED_STATUS = ("the editor has stopped, and this page is no longer connected: start gaussedit ui again and "
+                  "reload the page (a stopped run continues with Resume, or gaussedit edit --resume RUN)")
 _AXES = "XYZ"
 
 
@@ -68,8 +75,9 @@ class Editor:
         self._stop = threading.Event()
         self._sync = threading.local()  # set while the app writes fields itself (their callbacks then do nothing)
         self._roi_dirty = threading.Event()
+        self._number_fields: dict[int, NumberField] = {}
+        self._fields_changed_at: float | None = None  # when a ROI field was last typed into, until it is read
         self._splats: Any = None
-        self._splat_slot = 1
         self._roi_node: Any = None
         self._roi_shape_node: Any = None
         self._roi_shape = ""
@@ -104,15 +112,16 @@ class Editor:
         self._place_roi(s.roi, rebuild=True)
 
     def _show_splats(self, arrays: SplatArrays) -> None:
-        old = self._splats
-        self._splat_slot = 1 - self._splat_slot  # two node names: the new splats are in before the old go
-        self._splats = self.server.scene.add_gaussian_splats(
-            f"/scene/splats-{self._splat_slot}", centers=arrays.centers, covariances=arrays.covariances,
-            rgbs=arrays.rgbs, opacities=arrays.opacities, visible=self._scene_visible(),
-        )  # fmt: skip
-        if old is not None:
-            with contextlib.suppress(Exception):
-                old.remove()
+        """Draw ``arrays``: the first time as the one splat node of the scene, then by replacing that node's
+        buffer in one message (``set_gaussians``). A preview never adds a node, so it is drawn in the same frame
+        as the input (a replacement node was at times drawn turned, or not at all, by viser's client)."""
+        if self._splats is None:
+            self._splats = self.server.scene.add_gaussian_splats(
+                "/scene/splats", centers=arrays.centers, covariances=arrays.covariances, rgbs=arrays.rgbs,
+                opacities=arrays.opacities, visible=self._scene_visible(),
+            )  # fmt: skip
+        else:
+            self._splats.set_gaussians(arrays.centers, arrays.covariances, arrays.rgbs, arrays.opacities)
 
     def _scene_visible(self) -> bool:
         toggle = getattr(self, "show_scene", None)  # not there yet while the scene is first shown
@@ -166,13 +175,14 @@ class Editor:
 
         with gui.add_folder("Region (ROI)"):
             self.shape = gui.add_dropdown("Shape", ROI_SHAPES, initial_value=s.roi.shape)
-            self.center = [gui.add_number(f"Center {a}", s.roi.center[i], step=0.01) for i, a in enumerate(_AXES)]
-            self.size = [gui.add_number(f"Half size {a}", s.roi.half_extents[i], min=0.0, step=0.01)
-                         for i, a in enumerate(_AXES)]  # fmt: skip
+            self.center = [self._number(NumberField(f"Center {a}"), s.roi.center[i]) for i, a in enumerate(_AXES)]
+            self.size = [self._number(NumberField(f"Half size {a}", minimum=0.0, above_minimum=True),
+                                      s.roi.half_extents[i]) for i, a in enumerate(_AXES)]  # fmt: skip
             angles = wxyz_to_euler_deg(s.roi.wxyz)
-            self.angles = [gui.add_number(f"Rotate {a} (deg)", angles[i], min=-180.0, max=180.0, step=1.0)
+            self.angles = [self._number(NumberField(f"Rotate {a} (deg)", minimum=-180.0, maximum=180.0), angles[i])
                            for i, a in enumerate(_AXES)]  # fmt: skip
-            self.radius = gui.add_number("Radius", s.roi.radius, min=0.0, step=0.01)
+            self.radius = self._number(NumberField("Radius", minimum=0.0, above_minimum=True), s.roi.radius)
+            self.roi_message = gui.add_markdown("")  # a refused value, right under the fields typed into
             self.show_scene = gui.add_checkbox("Show scene", True, hint="hide the splats to see the whole gizmo")
             self.inside = gui.add_text("Inside", "", disabled=True)
             self.spec = gui.add_text("ROI spec", "", disabled=True, hint="copy into gaussedit edit --roi")
@@ -188,33 +198,63 @@ class Editor:
             concepts = s.concept_files()
             self.concept = gui.add_dropdown("Concept file", concepts, initial_value=concepts[0])
             pipelines = s.pipelines()
-            start = cfg.pipeline if cfg.pipeline in pipelines else pipelines[0]
+            if cfg.pipeline not in pipelines:  # --config FILE deeper than the listing goes
+                pipelines.append(cfg.pipeline)
+            start = cfg.pipeline
             self.pipeline = gui.add_dropdown("Pipeline", pipelines, initial_value=start)
-            self.iterations = gui.add_number("Iterations", int(cfg.iterations), min=1, step=1)
-            self.preview_every = gui.add_number("Preview every", int(cfg.preview_every), min=1, step=1)
+            self.iterations = self._number(NumberField("Iterations", integer=True, minimum=1), cfg.iterations)
+            self.preview_every = self._number(NumberField("Preview every", integer=True, minimum=1),
+                                              cfg.preview_every)  # fmt: skip
+            # What Run, Stop, Resume or Rescan did, or why not: right above Run, which a click scrolls to the bottom
+            self.run_message = gui.add_markdown("")
             self.run_button = gui.add_button("Run")
             self.stop_button = gui.add_button("Stop", disabled=True)
             self.resume_button = gui.add_button("Resume", disabled=True)
             self.rescan_button = gui.add_button("Rescan folders")
             self.progress = gui.add_progress_bar(0.0, animated=False)
             self.progress_text = gui.add_text("Progress", "0 of 0", disabled=True)
-            self.status = gui.add_text("Status", "", disabled=True)
+            self.status = gui.add_text("Status", "", disabled=True, multiline=True)  # wraps a long failure
             self.preview = gui.add_text("Preview", s.result_label, disabled=True)
-        self.run_button.on_click(lambda _: self._action(self._run))
-        self.stop_button.on_click(lambda _: self._action(self.session.stop))
-        self.resume_button.on_click(lambda _: self._action(self._resume))
-        self.rescan_button.on_click(lambda _: self._action(self._rescan))
+        self.run_button.on_click(lambda _: self._action(self._run, self.run_message, "Run"))
+        self.stop_button.on_click(lambda _: self._action(self.session.stop, self.run_message, "Stop"))
+        self.resume_button.on_click(lambda _: self._action(self._resume, self.run_message, "Resume"))
+        self.rescan_button.on_click(lambda _: self._action(self._rescan, self.run_message, "Rescan folders"))
 
         with gui.add_folder("Save"):
             self.save_name = gui.add_text("Save as", "workspace/edited.ply", hint="a name inside an opened folder")
             self.save_format = gui.add_dropdown("Format", SUPPORTED_WRITE, initial_value=SUPPORTED_WRITE[0])
             self.overwrite = gui.add_checkbox("Overwrite", False)
+            self.save_message = gui.add_markdown("")
             self.save_button = gui.add_button("Save")
             folders = ", ".join(r.label for r in s.roots.roots)
             gui.add_markdown(f"Opened folders: {folders}")
-        self.save_button.on_click(lambda _: self._action(self._save))
-        self.message = gui.add_text("Message", "", disabled=True)
+        self.save_button.on_click(lambda _: self._action(self._save, self.save_message, "Save"))
         self._roi_dirty.set()
+
+    def _number(self, field: NumberField, value: float) -> Any:
+        """A text input for a number (``fields.py`` says why not viser's number input), remembering its rules."""
+        handle = self.server.gui.add_text(field.label, format_number(value))
+        self._number_fields[id(handle)] = field
+        return handle
+
+    def _read(self, handle: Any) -> float | int:
+        """The value typed into a number field.
+
+        Raises:
+            FieldRefused: the text is not a value the field takes (the message names the field).
+        """
+        return self._number_fields[id(handle)].parse(str(handle.value))
+
+    @staticmethod
+    def _say(element: Any, text: str, *, error: bool = False) -> None:
+        """Show a one-line result under its button (markdown wraps a long line instead of cutting it)."""
+        element.content = f"**error:** {_markdown_text(text)}" if error else _markdown_text(text)
+
+    def _notify(self, title: str, body: str) -> None:
+        """A notification in every open page's corner, beside the one under the button."""
+        for client in list(self.server.get_clients().values()):
+            with contextlib.suppress(Exception):  # a page that just closed
+                client.add_notification(title, body, color="red", auto_close_seconds=8.0)
 
     # ------------------------------------------------------------------ ROI fields
     def _syncing(self) -> bool:
@@ -241,32 +281,46 @@ class Editor:
         self._update_roi(roi)
 
     def _on_roi_fields(self, event: Any) -> None:
-        if self._syncing():
-            return
-        roi = self.session.roi
-        center = tuple(float(f.value) for f in self.center)
-        if roi.shape == "box":
-            half = tuple(max(0.0, float(f.value)) for f in self.size)
-            wxyz = euler_deg_to_wxyz(*(float(f.value) for f in self.angles))
-            roi = replace(roi, center=center, half_extents=half, wxyz=wxyz)
-        else:
-            roi = replace(roi, center=center, radius=max(0.0, float(self.radius.value)))
-        self._update_roi(roi)
+        """A ROI field changed: the page sends every key typed, so the fields are read once they have been still
+        for :data:`FIELD_SETTLE_SECONDS` (in the poll loop), not at each prefix ("5", "50" on the way to "500")."""
+        if not self._syncing():
+            self._fields_changed_at = time.monotonic()
 
-    def _update_roi(self, roi: RoiModel, *, move_gizmo: bool = True) -> None:
-        """Take a new ROI from the gizmo or the fields: mirror it everywhere; the count follows in the poll loop."""
-        self.session.roi = roi  # the count and spec are computed (and checked) in the poll loop
-        with self._writing_fields():
-            for i, f in enumerate(self.center):
-                f.value = roi.center[i]
+    def _apply_roi_fields(self) -> None:
+        """The ROI follows the fields when every shown field reads as a value it takes; else the refusal is shown
+        under the fields and the ROI stays where it was."""
+        roi = self.session.roi
+        try:
+            center = tuple(float(self._read(f)) for f in self.center)
             if roi.shape == "box":
-                for i, f in enumerate(self.size):
-                    f.value = roi.half_extents[i]
-                if not move_gizmo:
-                    for f, a in zip(self.angles, wxyz_to_euler_deg(roi.wxyz)):
-                        f.value = a
+                half = tuple(float(self._read(f)) for f in self.size)
+                wxyz = euler_deg_to_wxyz(*(float(self._read(f)) for f in self.angles))
+                roi = replace(roi, center=center, half_extents=half, wxyz=wxyz)
             else:
-                self.radius.value = roi.radius
+                roi = replace(roi, center=center, radius=float(self._read(self.radius)))
+        except FieldRefused as exc:
+            self._say(self.roi_message, str(exc), error=True)
+            return
+        self._say(self.roi_message, "")
+        self._update_roi(roi, from_fields=True)
+
+    def _update_roi(self, roi: RoiModel, *, move_gizmo: bool = True, from_fields: bool = False) -> None:
+        """Take a new ROI from the gizmo, the shape or the fields: mirror it everywhere (never into the fields
+        it came from, which keep the text as typed); the count follows in the poll loop."""
+        self.session.roi = roi  # the count and spec are computed (and checked) in the poll loop
+        if not from_fields:
+            with self._writing_fields():
+                for i, f in enumerate(self.center):
+                    f.value = format_number(roi.center[i])
+                if roi.shape == "box":
+                    for i, f in enumerate(self.size):
+                        f.value = format_number(roi.half_extents[i])
+                    if not move_gizmo:
+                        for f, a in zip(self.angles, wxyz_to_euler_deg(roi.wxyz)):
+                            f.value = format_number(a)
+                else:
+                    self.radius.value = format_number(roi.radius)
+                self._say(self.roi_message, "")
         if move_gizmo or roi.shape != self._roi_shape:
             self._place_roi(roi)
         self._roi_dirty.set()
@@ -282,23 +336,25 @@ class Editor:
         self.spec.value = info.spec
 
     # ------------------------------------------------------------------ actions
-    def _action(self, func: Any) -> None:
-        """Run a button's action; its one-line result or error goes to the Message field."""
+    def _action(self, func: Any, where: Any, title: str) -> None:
+        """Run a button's action; its one-line result goes under the button, an error also to a notification."""
         try:
             result = func()
         except GaussEditError as exc:
-            self.message.value = "error: " + self.session.redact(" ".join(str(exc).split()))
-            return
+            message = self.session.redact(" ".join(str(exc).split()))
         except Exception as exc:  # a bug: keep the server alive, log the traceback
             logger.exception("ui action failed")
-            self.message.value = f"error: {type(exc).__name__}: {self.session.redact(str(exc))}"
+            message = f"{type(exc).__name__}: {self.session.redact(str(exc))}"
+        else:
+            self._say(where, result if isinstance(result, str) else "")
             return
-        self.message.value = result if isinstance(result, str) else ""
+        self._say(where, message, error=True)
+        self._notify(f"{title}: refused" if title != "Save" else "Save failed", message)
 
     def _form(self) -> EditForm:
         return EditForm(
-            prompt=str(self.prompt.value), pipeline=str(self.pipeline.value), iterations=int(self.iterations.value),
-            preview_every=int(self.preview_every.value), category=str(self.category.value),
+            prompt=str(self.prompt.value), pipeline=str(self.pipeline.value), iterations=int(self._read(self.iterations)),
+            preview_every=int(self._read(self.preview_every)), category=str(self.category.value),
             concept=str(self.concept.value),
         )  # fmt: skip
 
@@ -310,7 +366,7 @@ class Editor:
         return f"started {name}"
 
     def _resume(self) -> str:
-        name = self.session.resume(int(self.iterations.value))
+        name = self.session.resume(int(self._read(self.iterations)))
         self.run_button.disabled = True
         self.stop_button.disabled = False
         self.resume_button.disabled = True
@@ -336,6 +392,10 @@ class Editor:
                 logger.exception("ui poll failed")
 
     def _poll_once(self) -> None:
+        changed = self._fields_changed_at
+        if changed is not None and time.monotonic() - changed >= FIELD_SETTLE_SECONDS:
+            self._fields_changed_at = None
+            self._apply_roi_fields()
         if self._roi_dirty.is_set():
             self._roi_dirty.clear()
             self._refresh_roi_info()
@@ -356,12 +416,27 @@ class Editor:
             self.resume_button.disabled = busy or run is None or run.progress().checkpoint is None
 
     def close(self) -> None:
-        """Stop polling, stop a running edit (it checkpoints), stop the server."""
+        """Stop polling, stop a running edit (it checkpoints), tell the open pages, stop the server."""
         self._stop.set()
         self._thread.join(timeout=5)
         self.session.close()
+        with contextlib.suppress(Exception):  # the pages keep this last state; viser dims them once disconnected
+            self.status.value = STOPPED_STATUS
+            for button in (self.run_button, self.stop_button, self.resume_button, self.rescan_button, self.save_button):
+                button.disabled = True
+            for client in list(self.server.get_clients().values()):
+                client.add_notification("gaussedit ui stopped", STOPPED_STATUS, color="red", with_close_button=True)
+            self.server.flush()
+            time.sleep(0.2)  # the messages on their way before the sockets close
         with contextlib.redirect_stdout(sys.stderr):  # viser prints "Server stopped" on stdout
             self.server.stop()
+
+
+def _markdown_text(text: str) -> str:
+    """``text`` shown literally in a markdown element: inline markup characters escaped, and a first character
+    that would start a heading, list or quote."""
+    escaped = "".join(f"\\{c}" if c in "\\`*_[]<>|~" else c for c in text)
+    return f"\\{escaped}" if escaped[:1] in ("#", "-", "+", ">", "=") else escaped
 
 
 def _url_host(host: str) -> str:
@@ -381,7 +456,8 @@ def start(config: UiConfig) -> Editor:
         raise GaussEditError(f"--port {config.port} is not a port number (0-65535; 0 picks a free one)")
     session = UiSession.open(config)
     with contextlib.redirect_stdout(sys.stderr):  # viser's banner goes to stdout; ours is the URL alone
-        server = viser.ViserServer(host=config.host, port=config.port, label="gaussedit", verbose=False)
+        # No label: the panel's header then says "Connected", or "Connecting..." once the server is gone.
+        server = viser.ViserServer(host=config.host, port=config.port, verbose=False)
     try:
         return Editor(session, server)
     except BaseException:

@@ -154,12 +154,16 @@ class UiSession:
         """Load the scene (or write the demo scene into the workspace), open the folders, place the ROI.
 
         Raises:
-            GaussEditError: a missing or malformed scene, a missing ``--allow`` folder, a bad ``--roi``.
+            GaussEditError: an unknown or invalid pipeline or ``--set``, a missing or malformed scene, a missing
+                ``--allow`` folder, a bad ``--roi``.
         """
-        from gaussedit.config.pipeline import builtin_pipelines
+        from gaussedit.config.pipeline import builtin_pipelines, is_pipeline_file
+        from gaussedit.edit.config import load_edit_config
         from gaussedit.io import load_scene, save_scene
         from gaussedit.scene.roi import parse_roi
 
+        load_edit_config(config.pipeline, list(config.overrides))  # --config and --set checked before anything
+        pipeline_file = Path(config.pipeline).expanduser().resolve() if is_pipeline_file(config.pipeline) else None
         workspace = Path(config.workspace).expanduser()
         workspace.mkdir(parents=True, exist_ok=True)
         demo_roi = None
@@ -179,6 +183,8 @@ class UiSession:
         if config.scene is not None:
             roots.append(("scene", scene_path.resolve().parent, True))
         roots += [(Path(a).expanduser().resolve().name or "folder", a, True) for a in config.allow]
+        if pipeline_file is not None:  # --config FILE: its folder is opened (read-only) so the form can name it
+            roots.append((pipeline_file.parent.name or "pipelines", pipeline_file.parent, False))
         spec = config.roi or demo_roi
         roi = RoiModel.from_roi(parse_roi(spec)) if spec else RoiModel.around(scene)
         from gaussedit.io.scene_source import detect_scene_up
@@ -186,7 +192,10 @@ class UiSession:
         up = detect_scene_up(scene_path if config.scene is not None else None, scene, override=config.up)
         logger.info("up axis %s", up.describe())
         config = replace(config, up=up.axis)  # resolved once: the viewer and every run use the same axis
-        session = cls(config, scene, scene_path.resolve(), AllowedRoots(roots), workspace.resolve(), roi,
+        allowed = AllowedRoots(roots)
+        if pipeline_file is not None:
+            config = replace(config, pipeline=allowed.name_of(pipeline_file))  # the form's name of the file
+        session = cls(config, scene, scene_path.resolve(), allowed, workspace.resolve(), roi,
                       builtin_pipelines())  # fmt: skip
         session._means = scene.means.detach().to(torch.float64).cpu()
         return session
@@ -300,6 +309,11 @@ class UiSession:
             view = self._view
             if view.run.running:
                 raise GaussEditError("the run is still going")
+            if view.run.state() == "done" and iterations in (None, view.run.total):
+                raise GaussEditError(
+                    f"{view.run.run_dir.name} already finished its {view.run.total} iterations; raise Iterations to "
+                    "continue it further, or press Run for a new run"
+                )
             view.run.resume(iterations)
             view.shown_final = False
             view.error = ""
@@ -358,6 +372,10 @@ class UiSession:
 
     def _status(self, view: _RunView, state: str, progress: Progress) -> str:
         name = view.run.run_dir.name
+        if state == "running" and progress.step <= view.run.launch_step:  # no new checkpoint yet: say why
+            doing = view.run.activity() or "starting Python and loading torch"
+            verb = f"resuming from step {progress.step}" if view.run.launch_step else "starting"
+            return f"{name}: {verb} ({view.run.seconds_since_launch:.0f} s): {self.redact(doing)}"
         if state == "running":
             return f"{name}: running, step {progress.step} of {progress.total}"
         if state == "stopping":

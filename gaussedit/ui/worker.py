@@ -148,6 +148,9 @@ class EditRun:
     _proc: subprocess.Popen | None = field(default=None, repr=False)
     _stopping: bool = field(default=False, repr=False)
     _log: object = field(default=None, repr=False)
+    _launched_at: float = field(default=0.0, repr=False)
+    _log_offset: int = field(default=0, repr=False)
+    launch_step: int = field(default=0, repr=False)
 
     @property
     def log_path(self) -> Path:
@@ -190,8 +193,11 @@ class EditRun:
         log.flush()
         self._log = log
         self._stopping = False
+        self._launched_at, self._log_offset = time.monotonic(), log.tell()
+        self.launch_step = self.progress().step
         env = dict(os.environ if self.env is None else self.env)
         env.setdefault("PYTHONUNBUFFERED", "1")
+        env["COLUMNS"] = "400"  # one log record per line of RUN.log (rich wraps at 80 columns otherwise)
         self._proc = subprocess.Popen(
             [self.python, "-m", "gaussedit", *args], stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
             env=env, start_new_session=True,  # Ctrl-C on the editor's terminal is not the run's: stop() decides
@@ -268,6 +274,27 @@ class EditRun:
             return read_json(self.run_dir / "report.json").get("status")
         except (GaussEditError, ValueError, AttributeError):
             return None
+
+    @property
+    def seconds_since_launch(self) -> float:
+        """Seconds since the last start or resume of the process."""
+        return time.monotonic() - self._launched_at
+
+    def activity(self) -> str:
+        """What the process last said it is doing: the message of its newest log record since this launch
+        (``"initialization: 1536 of 1536 Gaussians ..."``), without the level; empty before its first."""
+        try:
+            with open(self.log_path, "rb") as f:
+                size = os.path.getsize(self.log_path)
+                f.seek(max(self._log_offset, size - 4096))
+                lines = f.read().decode(errors="replace").splitlines()
+        except OSError:
+            return ""
+        for line in reversed(lines):
+            level, _, message = line.strip().partition(" ")
+            if level in ("INFO", "WARNING") and message.strip():
+                return " ".join(message.split())[:200]
+        return ""
 
     def last_message(self) -> str:
         """The last non-empty line the process wrote (its one-line error, or the resume hint), trimmed."""

@@ -32,7 +32,7 @@ from ui_helpers import TINY
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 ARTIFACTS = REPO_ROOT / "test-artifacts" / "ui"
-DEADLINE_S = 300  # the whole test, hard (it takes 30-60 s on 2 cores, longer while other jobs load them)
+DEADLINE_S = 300  # each test, hard (they take 30-90 s on 2 cores, longer while other jobs load them)
 WAIT_S = 60  # one step of it
 RUN_WAIT_S = 180  # the edit run
 ITERATIONS = 12
@@ -86,10 +86,10 @@ class _Deadline:
             signal.signal(signal.SIGALRM, self._old)
 
 
-def _start_ui(tmp_path: Path) -> tuple[subprocess.Popen, str]:
-    sets = [arg for item in TINY for arg in ("--set", item)]
+def _start_ui(tmp_path: Path, *args: str, tiny: bool = True) -> tuple[subprocess.Popen, str]:
+    sets = [arg for item in TINY for arg in ("--set", item)] if tiny else []
     with open(tmp_path / "ui.log", "wb") as log:  # the child keeps its own descriptor
-        proc = _popen_ui(tmp_path, sets, log)
+        proc = _popen_ui(tmp_path, [*sets, *args], log)
     ready, _, _ = select.select([proc.stdout], [], [], WAIT_S)
     url = proc.stdout.readline().strip() if ready else ""
     if not re.fullmatch(r"http://127\.0\.0\.1:\d+", url):
@@ -101,7 +101,7 @@ def _start_ui(tmp_path: Path) -> tuple[subprocess.Popen, str]:
 def _popen_ui(tmp_path: Path, sets: list[str], log) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", "gaussedit", "ui", "--port", "0", "--workspace", str(tmp_path / "ws"),
-         "--iterations", str(ITERATIONS), "--preview-every", "4", "--seed", "0", *sets],
+         "--iterations", str(ITERATIONS), "--preview-every", "4", "--seed", "0", *sets],  # later flags win
         stdout=subprocess.PIPE, stderr=log, text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1", "OMP_NUM_THREADS": "1"},  # one torch thread per run
     )  # fmt: skip
@@ -132,7 +132,7 @@ class Page:
 
         # viser lays a row out as [label] [control]; the label's "for" is not always the input's id
         row = f"//label[normalize-space()='{label}']/ancestor::div[1]/following-sibling::*"
-        return self.driver.find_element(By.XPATH, f"({row}//input[not(@type='hidden')])[1]")
+        return self.driver.find_element(By.XPATH, f"({row}//*[self::input[not(@type='hidden')] or self::textarea])[1]")
 
     def value(self, label: str) -> str:
         from selenium.common.exceptions import WebDriverException
@@ -156,11 +156,36 @@ class Page:
         element.send_keys(text)
         element.send_keys(Keys.TAB)
 
+    def type_keys(self, label: str, text: str) -> None:
+        """Clear the field, then type ``text`` one key at a time, as a person does, and leave the field."""
+        from selenium.webdriver.common.keys import Keys
+
+        element = self.field(label)
+        element.click()
+        element.send_keys(Keys.CONTROL, "a")
+        element.send_keys(Keys.DELETE)
+        for key in text:
+            element.send_keys(key)
+            time.sleep(0.05)
+        element.send_keys(Keys.TAB)
+
+    def shown(self, text: str):
+        """The innermost element whose text holds ``text`` (waits for it); its (top, bottom) on the screen too."""
+        from selenium.webdriver.common.by import By
+
+        xpath = f"//*[contains(normalize-space(.), {_xpath_literal(text)}) and not(*[contains(normalize-space(.), " \
+                f"{_xpath_literal(text)})])]"
+        element = self.wait.until(lambda d: next(iter(d.find_elements(By.XPATH, xpath)), None), f"{text!r} never shown")
+        top, bottom, height = self.driver.execute_script(
+            "const r = arguments[0].getBoundingClientRect(); return [r.top, r.bottom, window.innerHeight];", element)
+        return element, (top, bottom, height)
+
     def click(self, text: str) -> None:
         from selenium.webdriver.common.by import By
 
         button = self.driver.find_element(By.XPATH, f"//button[normalize-space()='{text}']")
         self.wait.until(lambda _: button.is_enabled(), f"button {text!r} stayed disabled")
+        self.driver.execute_script("arguments[0].scrollIntoView({block: 'center'});", button)  # as a person scrolls
         button.click()
 
     def viewport(self, name: str | None = None) -> np.ndarray:
@@ -176,6 +201,44 @@ class Page:
         return image[int(0.2 * h) : int(0.95 * h), int(0.25 * w) : int(0.68 * w)]
 
 
+@contextlib.contextmanager
+def open_editor(browser_tools, tmp_path: Path, *args: str, tiny: bool = True):
+    """``gaussedit ui`` started with ``args`` (and the tiny mock settings unless ``tiny`` is false) and its page
+    open in chromium: yields the :class:`Page`; the last screenshot is kept as ``99-last-<test>.png``, the browser
+    and the server are stopped however the test ends."""
+    from selenium import webdriver
+    from selenium.common.exceptions import WebDriverException
+    from selenium.webdriver.chrome.options import Options
+    from selenium.webdriver.chrome.service import Service
+
+    chromium, chromedriver = browser_tools
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    proc, url = _start_ui(tmp_path, *args, tiny=tiny)
+    driver = None
+    try:
+        options = Options()
+        options.binary_location = chromium
+        for flag in CHROME_FLAGS:
+            options.add_argument(flag)
+        driver = webdriver.Chrome(options=options, service=Service(chromedriver))
+        driver.set_page_load_timeout(WAIT_S)
+        driver.set_script_timeout(WAIT_S)
+        driver.get(url)
+        page = Page(driver, ARTIFACTS)
+        page.proc = proc
+        yield page
+    finally:
+        if driver is not None:
+            with contextlib.suppress(WebDriverException):
+                driver.save_screenshot(str(ARTIFACTS / f"99-last-{tmp_path.name}.png"))
+            driver.quit()
+        _stop_ui(proc)
+
+
+def _xpath_literal(text: str) -> str:
+    return f"'{text}'" if "'" not in text else "concat('" + "', \"'\", '".join(text.split("'")) + "')"
+
+
 def _not_blank(view: np.ndarray) -> tuple[float, float]:
     """(standard deviation of the grey levels, fraction of pixels far from the background colour: the median of
     the view's top rows, which show the sky behind the scene)."""
@@ -186,15 +249,9 @@ def _not_blank(view: np.ndarray) -> tuple[float, float]:
 
 
 def test_the_editor_in_a_real_browser(browser_tools, tmp_path):
-    from selenium import webdriver
-    from selenium.common.exceptions import WebDriverException
-    from selenium.webdriver.chrome.options import Options
-    from selenium.webdriver.chrome.service import Service
     from selenium.webdriver.common.by import By
     from selenium.webdriver.support.ui import WebDriverWait
 
-    chromium, chromedriver = browser_tools
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
     for old in ARTIFACTS.glob("*.png"):
         old.unlink()
     print(f"\nscreenshots: {ARTIFACTS}")
@@ -204,90 +261,188 @@ def test_the_editor_in_a_real_browser(browser_tools, tmp_path):
     def mark(what: str) -> None:
         marks.append(f"{what} {time.monotonic() - t0:.1f}s")
 
-    with _Deadline(DEADLINE_S):
-        proc, url = _start_ui(tmp_path)
-        mark("ui up")
-        driver = None
-        try:
-            options = Options()
-            options.binary_location = chromium
-            for flag in CHROME_FLAGS:
-                options.add_argument(flag)
-            driver = webdriver.Chrome(options=options, service=Service(chromedriver))
-            driver.set_page_load_timeout(WAIT_S)
-            driver.set_script_timeout(WAIT_S)
-            driver.get(url)
-            page = Page(driver, ARTIFACTS)
-            mark("page loaded")
+    with _Deadline(DEADLINE_S), open_editor(browser_tools, tmp_path) as page:
+        driver = page.driver
+        mark("page loaded")
 
-            # The page is there and knows the scene: 1536 of the demo's 4036 Gaussians are in the cube's ROI.
-            start = page.until_value("Inside", lambda v: re.fullmatch(r"\d+ of 4036 Gaussians", v), "showed a count")
-            assert start == "1536 of 4036 Gaussians"
-            assert page.value("ROI spec") == "box:-0.55,-0.55,0.025,0.55,0.55,1.1"
-            mark("count shown")
+        # The page is there and knows the scene: 1536 of the demo's 4036 Gaussians are in the cube's ROI.
+        start = page.until_value("Inside", lambda v: re.fullmatch(r"\d+ of 4036 Gaussians", v), "showed a count")
+        assert start == "1536 of 4036 Gaussians"
+        assert page.value("ROI spec") == "box:-0.55,-0.55,0.025,0.55,0.55,1.1"
+        mark("count shown")
 
-            # The canvas shows the splats: not one flat colour.
-            stats: list[tuple[float, float]] = []
+        # The canvas shows the splats: not one flat colour.
+        stats: list[tuple[float, float]] = []
 
-            def drawn(_):
-                stats.append(_not_blank(page.viewport()))
-                return stats[-1][0] > 8.0 and stats[-1][1] > 0.05
+        def drawn(_):
+            stats.append(_not_blank(page.viewport()))
+            return stats[-1][0] > 8.0 and stats[-1][1] > 0.05
 
-            page.wait.until(drawn, f"the 3D view stayed blank; (std, non-background fraction) {stats[-1:]}")
-            before = page.viewport("01-scene")
-            mark("canvas drawn")
-            std, fraction = _not_blank(before)
-            print(f"scene: grey std {std:.1f}, {100 * fraction:.0f}% non-background pixels")
+        page.wait.until(drawn, f"the 3D view stayed blank; (std, non-background fraction) {stats[-1:]}")
+        before = page.viewport("01-scene")
+        mark("canvas drawn")
+        std, fraction = _not_blank(before)
+        print(f"scene: grey std {std:.1f}, {100 * fraction:.0f}% non-background pixels")
 
-            # Move the ROI through the GUI: the count and the spec follow.
-            page.type_into("Center X", "0.5")
-            moved = page.until_value("Inside", lambda v: v not in ("", start), "changed after moving the ROI")
-            assert re.fullmatch(r"\d+ of 4036 Gaussians", moved) and int(moved.split()[0]) < 1536
-            assert page.value("ROI spec") == "box:-0.05,-0.55,0.025,1.05,0.55,1.1"
-            page.viewport("02-roi-moved")
-            page.type_into("Center X", "0")
-            page.until_value("Inside", lambda v: v == start, "came back with the ROI")
-            mark("ROI moved and back")
+        # Move the ROI through the GUI: the count and the spec follow.
+        page.type_into("Center X", "0.5")
+        moved = page.until_value("Inside", lambda v: v not in ("", start), "changed after moving the ROI")
+        assert re.fullmatch(r"\d+ of 4036 Gaussians", moved) and int(moved.split()[0]) < 1536
+        assert page.value("ROI spec") == "box:-0.05,-0.55,0.025,1.05,0.55,1.1"
+        page.viewport("02-roi-moved")
+        page.type_into("Center X", "0")
+        page.until_value("Inside", lambda v: v == start, "came back with the ROI")
+        mark("ROI moved and back")
 
-            # Run a short mock edit: the progress reaches the end and the preview becomes the final scene.
-            before = page.viewport()
-            page.click("Run")
-            page.until_value("Status", lambda v: "running" in v or "done" in v, "said the run started")
-            previews = set()
+        # Run a short mock edit: the progress reaches the end and the preview becomes the final scene.
+        before = page.viewport()
+        page.click("Run")
+        page.until_value("Status", lambda v: any(w in v for w in ("starting", "running", "done")), "said it started")
+        previews = set()
 
-            def finished(_):
-                previews.add(page.value("Preview"))
-                return page.value("Progress") == f"{ITERATIONS} of {ITERATIONS}" and page.value("Preview").startswith(
-                    "final"
-                )
-
-            WebDriverWait(driver, RUN_WAIT_S, poll_frequency=0.2).until(
-                finished, f"the run never finished; status {page.value('Status')!r}"
+        def finished(_):
+            previews.add(page.value("Preview"))
+            return page.value("Progress") == f"{ITERATIONS} of {ITERATIONS}" and page.value("Preview").startswith(
+                "final"
             )
-            mark("run finished")
-            assert page.value("Preview") == f"final (step {ITERATIONS})"
-            bar = driver.find_element(By.XPATH, "//*[@role='progressbar']")
-            page.wait.until(lambda _: bar.get_attribute("aria-valuenow") == "100", "the progress bar did not fill")
-            assert page.value("Status").startswith("run-0001: done"), page.value("Status")
-            print(f"previews seen: {sorted(p for p in previews if p)}")
 
-            # ... and the 3D view shows it: the cube's Gaussians were re-initialised and optimised.
-            diffs: list[float] = []
+        WebDriverWait(driver, RUN_WAIT_S, poll_frequency=0.2).until(
+            finished, f"the run never finished; status {page.value('Status')!r}"
+        )
+        mark("run finished")
+        assert page.value("Preview") == f"final (step {ITERATIONS})"
+        bar = driver.find_element(By.XPATH, "//*[@role='progressbar']")
+        page.wait.until(lambda _: bar.get_attribute("aria-valuenow") == "100", "the progress bar did not fill")
+        assert page.value("Status").startswith("run-0001: done"), page.value("Status")
+        print(f"previews seen: {sorted(p for p in previews if p)}")
 
-            def changed(_):
-                after = page.viewport()
-                diffs.append(float(np.abs(after.astype(np.int16) - before.astype(np.int16)).mean()))
-                return diffs[-1] > 1.0
+        # ... and the 3D view shows it: the cube's Gaussians were re-initialised and optimised.
+        diffs: list[float] = []
 
-            page.wait.until(changed, f"the 3D view did not change after the run; mean abs diff {diffs[-1:]}")
-            page.viewport("03-final")
-            assert _not_blank(page.viewport())[1] > 0.05
-            mark("preview shown")
-            print(f"after the run: mean abs pixel change {diffs[-1]:.2f}; timings: {', '.join(marks)}")
-            assert (tmp_path / "ws" / "runs" / "run-0001" / "edited.ply").is_file()
-        finally:
-            if driver is not None:
-                with contextlib.suppress(WebDriverException):
-                    driver.save_screenshot(str(ARTIFACTS / "99-last.png"))
-                driver.quit()
-            _stop_ui(proc)
+        def changed(_):
+            after = page.viewport()
+            diffs.append(float(np.abs(after.astype(np.int16) - before.astype(np.int16)).mean()))
+            return diffs[-1] > 1.0
+
+        page.wait.until(changed, f"the 3D view did not change after the run; mean abs diff {diffs[-1:]}")
+        page.viewport("03-final")
+        assert _not_blank(page.viewport())[1] > 0.05
+        mark("preview shown")
+        print(f"after the run: mean abs pixel change {diffs[-1]:.2f}; timings: {', '.join(marks)}")
+        assert (tmp_path / "ws" / "runs" / "run-0001" / "edited.ply").is_file()
+
+
+def _mismatch(a: np.ndarray, b: np.ndarray) -> float:
+    """The fraction of pixels whose colour differs by more than 40 levels in some channel."""
+    return float((np.abs(a.astype(np.int16) - b.astype(np.int16)).max(axis=2) > 40).mean())
+
+
+PREVIEW_EVERY = (10, 25)
+UPRIGHT_MISMATCH = 0.2  # upright previews differ from the input only where G_e is (the cube: ~4 %); turned ~36 %
+
+
+def test_mid_run_previews_are_drawn_in_the_scenes_frame(browser_tools, tmp_path):
+    """While a run goes, every preview shows the untouched scene where the input showed it, at several "Preview
+    every" values.
+
+    The run is the built-in mock pipeline at its own size (64 px renders, 1200 iterations: the tiny settings never
+    showed the fault), and the view is captured whenever the Preview field names a new step. Each capture is
+    compared with the input's: outside the edited cube the pixels must be the input's. A preview drawn turned (the
+    ground standing up, as viser drew a splat node that replaced another) differs on ~36 % of the pixels.
+    """
+    for old in ARTIFACTS.glob("preview-*.png"):
+        old.unlink()
+    with _Deadline(DEADLINE_S), open_editor(browser_tools, tmp_path, "--iterations", "1200", tiny=False) as page:
+        page.until_value("Inside", lambda v: re.fullmatch(r"\d+ of 4036 Gaussians", v), "showed a count")
+        page.wait.until(lambda _: _not_blank(page.viewport())[1] > 0.05, "the 3D view stayed blank")
+        time.sleep(1.0)  # the splats sorted and drawn
+        before = page.viewport("preview-0-input")
+        assert _mismatch(before, before) == 0.0
+        seen: list[tuple[int, str, float]] = []
+        for every in PREVIEW_EVERY:
+            page.type_into("Preview every", str(every))
+            page.until_value("Preview every", lambda v: v == str(every), f"kept {every}")
+            page.click("Run")
+            page.until_value("Preview", lambda v: v.startswith("step "), f"showed a mid-run preview (every {every})")
+            deadline = time.monotonic() + RUN_WAIT_S
+            while time.monotonic() < deadline:
+                label = page.value("Preview")
+                if label.startswith("final"):
+                    break
+                view = page.viewport(f"preview-every-{every}-{len(seen):02d}")
+                seen.append((every, label, _mismatch(before, view)))
+            page.until_value("Preview", lambda v: v.startswith("final"), "became the final scene")
+            page.wait.until(lambda _: page.value("Status").endswith("done") or "done," in page.value("Status"),
+                            "said the run is done")  # fmt: skip
+        print("preview vs input, fraction of changed pixels: "
+              + ", ".join(f"every {e} at {label!r}: {m:.3f}" for e, label, m in seen))  # fmt: skip
+        assert {e for e, _, _ in seen} == set(PREVIEW_EVERY), seen  # each run was captured mid-way
+        assert all(m < UPRIGHT_MISMATCH for _, _, m in seen), seen
+        assert any(m > 0.01 for _, _, m in seen), seen  # previews are drawn while the run goes, not only at its end
+
+
+START_SPEC = "box:-0.55,-0.55,0.025,0.55,0.55,1.1"
+# (field, typed key by key, what must follow: the ROI spec it gives, or the start of the refusal shown)
+TYPED = [
+    ("Center Y", "-0.25", "box:-0.55,-0.8,0.025,0.55,0.3,1.1"),
+    ("Center Y", "0", START_SPEC),
+    ("Center X", "0.05", "box:-0.5,-0.55,0.025,0.6,0.55,1.1"),
+    ("Center X", "-0.05", "box:-0.6,-0.55,0.025,0.5,0.55,1.1"),
+    ("Center X", "1e9", "box:1e+09,-0.55,0.025,1e+09,0.55,1.1"),
+    ("Center X", "0", START_SPEC),
+    ("Rotate Z (deg)", "12.5", "rotated 12.5"),
+    ("Rotate Z (deg)", "0", START_SPEC),
+    ("Half size X", "-1", "refused: Half size X: -1 is at or below 0"),
+    ("Half size X", "0.55", START_SPEC),
+    ("Rotate X (deg)", "500", "refused: Rotate X (deg): 500 is above 180"),
+    ("Rotate X (deg)", "0", START_SPEC),
+    ("Center Z", "", "refused: Center Z is empty"),
+    ("Center Z", "abc", "refused: Center Z: 'abc' is not a number"),
+    ("Center Z", "0.5625", START_SPEC),
+]
+
+
+def test_typed_values_arrive_as_typed_or_are_refused_in_sight(browser_tools, tmp_path):
+    """Each value of a table of awkward inputs (negative, decimal, exponent, out of range, empty, letters), typed
+    key by key, arrives exactly (the ROI spec says so) or is refused with a message the user can see (inside the
+    window at 1400 x 900); a refused Run says why above the button and in a notification; when the server stops,
+    the page says so."""
+    from dataclasses import replace
+
+    from gaussedit.ui.roi_model import RoiModel, euler_deg_to_wxyz
+
+    rotated = replace(RoiModel("box", (0.0, 0.0, 0.5625), (0.55, 0.55, 0.5375)),
+                      wxyz=euler_deg_to_wxyz(0.0, 0.0, 12.5)).spec()  # fmt: skip
+    with _Deadline(DEADLINE_S), open_editor(browser_tools, tmp_path) as page:
+        page.driver.set_window_size(1400, 900)
+        page.until_value("ROI spec", lambda v: v == START_SPEC, "showed the starting ROI")
+        for k, (label, text, expected) in enumerate(TYPED):
+            page.type_keys(label, text)
+            assert page.value(label) == text, (label, text, page.value(label))  # the field keeps what was typed
+            if expected.startswith("refused: "):
+                element, (top, bottom, height) = page.shown(expected[len("refused: "):])
+                page.viewport(f"typed-{k:02d}-refused")
+                assert element.is_displayed() and 0 <= top and bottom <= height, (label, text, top, bottom, height)
+                assert page.value("ROI spec") == START_SPEC  # the ROI stayed where it was
+            else:
+                want = rotated if expected == "rotated 12.5" else expected
+                page.until_value("ROI spec", lambda v: v == want, f"became {want} after typing {text!r} in {label}")
+        page.until_value("Inside", lambda v: v == "1536 of 4036 Gaussians", "came back to the start")
+
+        page.type_keys("Iterations", "12.5")
+        page.click("Run")
+        message = "Iterations: '12.5' is not a whole number"
+        element, (top, bottom, height) = page.shown(f"error: {message}")
+        assert 0 <= top and bottom <= height, (top, bottom, height)  # above Run, which the click brought in view
+        notes = [e for e in page.driver.find_elements("xpath", f"//*[contains(normalize-space(.), 'Run: refused')]")
+                 if e.is_displayed()]  # fmt: skip
+        assert notes, "no notification for the refused Run"
+        page.viewport("typed-run-refused")
+        assert not (tmp_path / "ws" / "runs").exists() or not any((tmp_path / "ws" / "runs").iterdir())
+
+        # The server goes away: the page says so instead of showing its last state as if nothing happened.
+        proc = page.proc
+        proc.send_signal(signal.SIGINT)
+        page.until_value("Status", lambda v: v.startswith("the editor has stopped"), "said the editor stopped")
+        page.shown("Connecting...")
+        page.viewport("typed-server-gone")

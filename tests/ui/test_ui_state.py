@@ -238,6 +238,9 @@ def test_run_previews_stop_keeps_the_checkpoint_resume_finishes(session):
     with pytest.raises(GaussEditError, match="still going"):
         session.run(EditForm("a red sphere", "mock", 12, 4))
     seen = _poll_until(session, lambda r: r.preview is not None)  # the first checkpoint, shown as the preview
+    starting = [r.status for r in seen if r.state == "running" and r.preview is None]
+    assert starting and all(re.match(r"run-0001: starting \(\d+ s\): \S", st) for st in starting), starting
+    assert any("initialization:" in st or "ROI box:" in st for st in starting), starting  # what the run logged
     assert re.fullmatch(r"step \d+ of 100000", seen[-1].preview_label) and seen[-1].state == "running"
     assert len(seen[-1].preview) == len(DEMO.gaussians)  # G_n then G_e (the FPS init keeps all 1536 here)
 
@@ -268,6 +271,8 @@ def test_run_previews_stop_keeps_the_checkpoint_resume_finishes(session):
     assert session.save("workspace/result.ply", "ply") == "workspace/result.ply"
     assert load_scene(session.workspace / "result.ply").equal(edited)
     assert session.result_label == f"final (step {total})"
+    with pytest.raises(GaussEditError, match=f"already finished its {total} iterations; raise Iterations"):
+        session.resume(total)  # resuming a finished run used to say nothing
 
 
 def test_a_failed_run_shows_its_one_line_error(session, tmp_path):
@@ -302,6 +307,41 @@ def test_ui_refuses_bad_flags_in_one_line(capsys, tmp_path):
     assert main(["ui", "--port", "70000", "--workspace", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 4 and all(line.startswith("gaussedit ui: error:") for line in err)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--config", "nosuch"], "unknown pipeline 'nosuch'"),
+    (["--config", "missing.toml"], "pipeline file 'missing.toml' does not exist"),
+    (["--set", "edit.iteratons=3"], "edit.iteratons: unknown key; did you mean 'iterations'"),
+])  # fmt: skip
+def test_ui_refuses_a_bad_pipeline_before_serving(capsys, tmp_path, monkeypatch, args, message):
+    """``gaussedit ui --config nosuch`` used to start and run mock: now one line, exit 2, nothing created."""
+    pytest.importorskip("viser")
+    from gaussedit.cli.main import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["ui", *args, "--port", "0", "--workspace", str(tmp_path / "ws")]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and len(captured.err.strip().splitlines()) == 1, captured
+    assert captured.err.startswith("gaussedit ui: error:") and message in captured.err
+    assert not (tmp_path / "ws").exists()
+
+
+def test_ui_config_file_outside_the_opened_folders_is_opened_read_only(tmp_path):
+    """``--config FILE``: the form starts on that file, named inside its folder, which is opened read-only."""
+    from gaussedit.ui.state import UiConfig, UiSession
+
+    folder = tmp_path / "my-pipelines"
+    folder.mkdir()
+    (folder / "short.toml").write_text('extends = "mock"\n[edit]\niterations = 3\n')
+    s = UiSession.open(UiConfig(workspace=tmp_path / "ws", pipeline=str(folder / "short.toml")))
+    try:
+        assert s.config.pipeline == "my-pipelines/short.toml" and s.config.pipeline in s.pipelines()
+        assert not s.roots.root("my-pipelines").writable
+        job = s.job(EditForm("a red sphere", s.config.pipeline, 3, 3))
+        assert Path(job.pipeline) == (folder / "short.toml").resolve()
+    finally:
+        s.close(timeout=30)
 
 
 @pytest.mark.smoke
@@ -360,31 +400,103 @@ def test_a_ctrl_c_right_after_the_url_is_a_clean_stop(monkeypatch):
 
 
 def test_the_page_wiring_without_a_browser(tmp_path):
-    """The viser app in process: fields drive the ROI (count, spec, gizmo), Save reports in the Message field."""
+    """The viser app in process: fields drive the ROI (count, spec, gizmo), typed key by key; refusals show under
+    the fields and buttons; Save reports under its button."""
     pytest.importorskip("viser")
-    from gaussedit.ui.app import start
+    from gaussedit.ui.app import FIELD_SETTLE_SECONDS, POLL_SECONDS, start
     from gaussedit.ui.state import UiConfig
+
+    def typed(field, text):  # as a person types: the page sends every prefix; the editor reads it once still
+        for i in range(1, len(text) + 1):
+            field.value = text[:i]
+        time.sleep(FIELD_SETTLE_SECONDS + 3 * POLL_SECONDS)
 
     editor = start(UiConfig(workspace=tmp_path / "ws", port=0))
     try:
         assert re.fullmatch(r"http://127\.0\.0\.1:\d+", editor.url)
         assert wait_until(lambda: editor.inside.value == "1536 of 4036 Gaussians", 10)
-        editor.center[0].value = 0.5  # as if typed: the field's callback moves the ROI
+        assert [f.value for f in (*editor.center, *editor.size)] == ["0", "0", "0.5625", "0.55", "0.55", "0.5375"]
+        typed(editor.center[0], "0.5")  # the field's callback moves the ROI
         assert wait_until(lambda: editor.spec.value == "box:-0.05,-0.55,0.025,1.05,0.55,1.1", 10), editor.spec.value
-        assert editor.inside.value != "1536 of 4036 Gaussians"
+        assert editor.inside.value != "1536 of 4036 Gaussians" and editor.center[0].value == "0.5"
         np.testing.assert_allclose(editor._roi_node.position, (0.5, 0.0, 0.5625))
-        editor.angles[2].value = 30.0
-        assert wait_until(lambda: editor.spec.value.startswith("obb:0.5,0,0.5625,"), 10), editor.spec.value
+        typed(editor.center[1], "-0.25")  # "-" on the way is refused for a moment, then -0.25 arrives
+        assert wait_until(lambda: editor.spec.value == "box:-0.05,-0.8,0.025,1.05,0.3,1.1", 10), editor.spec.value
+        assert editor.roi_message.content == "" and editor.center[1].value == "-0.25"
+        typed(editor.size[0], "-1")  # refused, with the reason under the fields; the ROI stays
+        assert editor.roi_message.content.startswith("**error:** Half size X: -1 is at or below 0")
+        assert editor.session.roi.half_extents[0] == 0.55
+        typed(editor.size[0], "0.55")
+        assert editor.roi_message.content == ""
+        typed(editor.angles[2], "500")  # refused as a whole: not read as "5", then "50" on the way
+        assert "Rotate Z (deg): 500 is above 180; type a number from -180 to 180" in editor.roi_message.content
+        assert editor.session.roi.wxyz == (1.0, 0.0, 0.0, 0.0)
+        typed(editor.angles[2], "30")
+        assert wait_until(lambda: editor.spec.value.startswith("obb:0.5,-0.25,0.5625,"), 10), editor.spec.value
         editor.shape.value = "sphere"
-        assert wait_until(lambda: editor.spec.value == "sphere:0.5,0,0.5625,0.55", 10), editor.spec.value
-        assert editor.radius.visible and not editor.size[0].visible
+        assert wait_until(lambda: editor.spec.value == "sphere:0.5,-0.25,0.5625,0.55", 10), editor.spec.value
+        assert editor.radius.visible and not editor.size[0].visible and editor.radius.value == "0.55"
+        typed(editor.iterations, "12.5")
+        editor.run_button.value = True  # press Run: refused under the button, no run started
+        assert editor.run_message.content.startswith("**error:** Iterations: '12.5' is not a whole number")
+        assert editor.session.current_run is None
         editor.save_name.value = "workspace/copy"
         editor.save_button.value = True  # press Save (viser runs a button's callbacks on every assignment)
-        assert editor.message.value == "saved workspace/copy.ply (input scene)"
+        assert editor.save_message.content == "saved workspace/copy.ply (input scene)"
         editor.save_name.value = "../copy.ply"
         editor.save_button.value = True
-        assert editor.message.value.startswith("error: ") and "'..'" in editor.message.value
+        assert editor.save_message.content.startswith("**error:** ") and "'..'" in editor.save_message.content
         assert editor.status.value.startswith("ready")
     finally:
         editor.close()
     assert (tmp_path / "ws" / "copy.ply").is_file()
+
+
+# ---------------------------------------------------------------------------------------------- number fields
+@pytest.mark.parametrize("field, text, value", [
+    ({"label": "Center Y"}, "-0.25", -0.25),
+    ({"label": "Center Y"}, "  -0.05 ", -0.05),
+    ({"label": "Rotate X (deg)", "minimum": -180.0, "maximum": 180.0}, "12.5", 12.5),
+    ({"label": "Center X"}, "1e9", 1e9),
+    ({"label": "Center X"}, "-0.", -0.0),
+    ({"label": "Rotate X (deg)", "minimum": -180.0, "maximum": 180.0}, "-180", -180.0),
+    ({"label": "Iterations", "integer": True, "minimum": 1}, "1200", 1200),
+])  # fmt: skip
+def test_a_number_field_reads_what_was_typed_exactly(field, text, value):
+    from gaussedit.ui.fields import NumberField
+
+    parsed = NumberField(**field).parse(text)
+    assert parsed == value and type(parsed) is type(value)
+
+
+@pytest.mark.parametrize("field, text, message", [
+    ({"label": "Half size X", "minimum": 0.0, "above_minimum": True}, "-1",
+     "Half size X: -1 is at or below 0; type a number above 0"),
+    ({"label": "Half size X", "minimum": 0.0, "above_minimum": True}, "0", "Half size X: 0 is at or below 0"),
+    ({"label": "Rotate Z (deg)", "minimum": -180.0, "maximum": 180.0}, "500",
+     "Rotate Z (deg): 500 is above 180; type a number from -180 to 180"),
+    ({"label": "Center X"}, "", "Center X is empty: type a number"),
+    ({"label": "Center X"}, "-", "Center X: '-' is not a number"),
+    ({"label": "Center X"}, "abc", "Center X: 'abc' is not a number"),
+    ({"label": "Center X"}, "nan", "Center X: 'nan' is not a finite number"),
+    ({"label": "Center X"}, "1e999", "Center X: '1e999' is not a finite number"),
+    ({"label": "Iterations", "integer": True, "minimum": 1}, "12.5", "Iterations: '12.5' is not a whole number"),
+    ({"label": "Iterations", "integer": True, "minimum": 1}, "0",
+     "Iterations: 0 is below 1; type a whole number of at least 1"),
+])  # fmt: skip
+def test_a_number_field_refuses_with_a_line_naming_it(field, text, message):
+    from gaussedit.errors import GaussEditError
+    from gaussedit.ui.fields import NumberField
+
+    with pytest.raises(GaussEditError) as caught:
+        NumberField(**field).parse(text)
+    assert str(caught.value).startswith(message) and "\n" not in str(caught.value)
+
+
+def test_numbers_are_shown_short_and_read_back_the_same():
+    from gaussedit.ui.fields import NumberField, format_number
+
+    assert [format_number(v) for v in (0.5375, -0.25, 1e9, -0.0, 0.1 + 0.2, 1200)] == [
+        "0.5375", "-0.25", "1e+09", "0", "0.3", "1200"]  # fmt: skip
+    for v in (0.5375, -0.25, 1e9, 123.456):
+        assert NumberField("x").parse(format_number(v)) == v
