@@ -43,6 +43,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--preview-every", type=int, default=50, metavar="N",
                    help="preview (and checkpoint) every N iterations (default 50)")  # fmt: skip
     p.add_argument("--seed", type=int, help="seed of every run (default: the pipeline's)")
+    p.add_argument("--view", choices=["splats", "rendered"], default="splats",
+                   help="the 3D view: splats drawn by the browser (default), or rendered on the server and sent as "
+                   "images, for a browser without a fast GPU (switchable on the page)")  # fmt: skip
     p.add_argument(
         "--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE",
         help="a pipeline override passed to every run (repeatable), e.g. --set edit.resolution=[32,32]",
@@ -62,6 +65,6 @@ def run(args: argparse.Namespace) -> int:
         scene=Path(args.scene) if args.scene else None, workspace=Path(args.workspace),
         allow=tuple(Path(a) for a in args.allow), host=args.host, port=args.port, up=args.up, roi=args.roi,
         pipeline=args.config, prompt=args.prompt, iterations=args.iterations, preview_every=args.preview_every,
-        seed=args.seed, overrides=tuple(args.overrides),
+        seed=args.seed, overrides=tuple(args.overrides), view=args.view,
     )  # fmt: skip
     return serve(config)

@@ -23,6 +23,7 @@ import numpy as np
 
 from gaussedit.errors import GaussEditError
 from gaussedit.ui.fields import FieldRefused, NumberField, format_number
+from gaussedit.ui.server_view import VIEW_MODES, BrowserCamera, ServerRenderer, server_renderer
 from gaussedit.ui.roi_model import ROI_SHAPES, RoiModel, euler_deg_to_wxyz, wireframe_segments, wxyz_to_euler_deg
 from gaussedit.ui.splats import SplatArrays, splat_arrays
 from gaussedit.ui.state import EditForm, UiConfig, UiSession
@@ -78,6 +79,11 @@ class Editor:
         self._number_fields: dict[int, NumberField] = {}
         self._fields_changed_at: float | None = None  # when a ROI field was last typed into, until it is read
         self._splats: Any = None
+        self._cameras: dict[int, tuple[BrowserCamera, float]] = {}  # client id -> (newest camera, its arrival)
+        self._drawn: dict[int, tuple[BrowserCamera, float, int]] = {}  # client id -> what its image shows
+        self._scene_generation = 0  # bumped whenever the splats change: the server view renders again
+        self._render_wake = threading.Event()
+        self._server_renderer: ServerRenderer | None = None
         self._roi_node: Any = None
         self._roi_shape_node: Any = None
         self._roi_shape = ""
@@ -85,6 +91,9 @@ class Editor:
         self._build_gui()
         self._thread = threading.Thread(target=self._poll_loop, name="gaussedit-ui-poll", daemon=True)
         self._thread.start()
+        self._render_thread = threading.Thread(target=self._render_loop, name="gaussedit-ui-render", daemon=True)
+        self._render_thread.start()
+        server.on_client_connect(self._on_client)
 
     @property
     def url(self) -> str:
@@ -118,18 +127,83 @@ class Editor:
         if self._splats is None:
             self._splats = self.server.scene.add_gaussian_splats(
                 "/scene/splats", centers=arrays.centers, covariances=arrays.covariances, rgbs=arrays.rgbs,
-                opacities=arrays.opacities, visible=self._scene_visible(),
+                opacities=arrays.opacities, visible=self._splats_visible(),
             )  # fmt: skip
         else:
             self._splats.set_gaussians(arrays.centers, arrays.covariances, arrays.rgbs, arrays.opacities)
+        self._scene_generation += 1
+        self._render_wake.set()
 
     def _scene_visible(self) -> bool:
         toggle = getattr(self, "show_scene", None)  # not there yet while the scene is first shown
         return True if toggle is None else bool(toggle.value)
 
-    def _set_scene_visible(self, visible: bool) -> None:
+    def _server_rendered(self) -> bool:
+        view = getattr(self, "view", None)
+        return (self.session.config.view == "rendered") if view is None else view.value == VIEW_MODES[1]
+
+    def _splats_visible(self) -> bool:
+        return self._scene_visible() and not self._server_rendered()
+
+    def _on_view_settings(self) -> None:
+        """Show scene or View changed: the splats in the browser, or the server's images, or neither."""
         if self._splats is not None:
-            self._splats.visible = visible
+            self._splats.visible = self._splats_visible()
+        self._drawn.clear()  # every page gets a fresh image (or none)
+        if not self._server_rendered():
+            self.server_view_text.value = "off"
+        if not (self._server_rendered() and self._scene_visible()):
+            for client in list(self.server.get_clients().values()):
+                with contextlib.suppress(Exception):
+                    client.scene.set_background_image(None)
+        self._render_wake.set()
+
+    # ------------------------------------------------------------------ server-rendered view
+    def _on_client(self, client: Any) -> None:
+        client.camera.on_update(lambda camera: self._camera_moved(client.client_id, camera))
+
+    def _camera_moved(self, client_id: int, camera: Any) -> None:
+        with contextlib.suppress(Exception):  # a camera message before the first full one
+            view = BrowserCamera(tuple(float(v) for v in camera.position), tuple(float(v) for v in camera.wxyz),
+                                 float(camera.fov), int(camera.image_width), int(camera.image_height))  # fmt: skip
+            if view.width > 0 and view.height > 0:
+                self._cameras[client_id] = (view, time.monotonic())
+                self._render_wake.set()
+
+    def _render_loop(self) -> None:
+        while not self._stop.is_set():
+            self._render_wake.wait(0.1)
+            self._render_wake.clear()
+            if not (self._server_rendered() and self._scene_visible()):
+                continue
+            try:
+                self._render_pending()
+            except Exception:  # keep the page alive: log, and try again at the next camera
+                logger.exception("server-rendered view failed")
+
+    def _render_pending(self) -> None:
+        """One image for each page whose camera moved (at the adaptive scale) or stood still long enough since a
+        reduced frame, or whose scene changed (at full size)."""
+        if self._server_renderer is None:
+            self._server_renderer = server_renderer()
+        renderer = self._server_renderer
+        clients = self.server.get_clients()
+        for client_id, (camera, arrived) in list(self._cameras.items()):
+            client = clients.get(client_id)
+            if client is None:
+                self._cameras.pop(client_id, None)
+                continue
+            drawn = self._drawn.get(client_id)
+            generation = self._scene_generation
+            still = time.monotonic() - arrived >= renderer.still_seconds
+            if drawn is not None and drawn[0] == camera and drawn[2] == generation and (
+                drawn[1] >= renderer.scale.maximum or not still
+            ):
+                continue  # up to date, or a reduced frame of a camera that may move on (the loop comes back)
+            image = renderer.frame(self.session.result, camera, moving=not still, camera_time=arrived)
+            client.scene.set_background_image(image, format="jpeg", jpeg_quality=85)
+            self._drawn[client_id] = (camera, renderer.stats.scale, generation)
+            self.server_view_text.value = renderer.stats.text()
 
     def _place_roi(self, roi: RoiModel, *, rebuild: bool = False) -> None:
         """Move the gizmo and its shape to ``roi`` (rebuilt when the shape changed)."""
@@ -184,10 +258,15 @@ class Editor:
             self.radius = self._number(NumberField("Radius", minimum=0.0, above_minimum=True), s.roi.radius)
             self.roi_message = gui.add_markdown("")  # a refused value, right under the fields typed into
             self.show_scene = gui.add_checkbox("Show scene", True, hint="hide the splats to see the whole gizmo")
+            start_view = VIEW_MODES[1] if cfg.view == "rendered" else VIEW_MODES[0]
+            self.view = gui.add_dropdown("View", VIEW_MODES, initial_value=start_view,
+                                         hint="rendered on the server: for a browser without a fast GPU")  # fmt: skip
+            self.server_view_text = gui.add_text("Server view", "off", disabled=True)
             self.inside = gui.add_text("Inside", "", disabled=True)
             self.spec = gui.add_text("ROI spec", "", disabled=True, hint="copy into gaussedit edit --roi")
         self.shape.on_update(self._on_shape)
-        self.show_scene.on_update(lambda _: self._set_scene_visible(bool(self.show_scene.value)))
+        self.show_scene.on_update(lambda _: self._on_view_settings())
+        self.view.on_update(lambda _: self._on_view_settings())
         for field in (*self.center, *self.size, *self.angles, self.radius):
             field.on_update(self._on_roi_fields)
         self._show_shape_fields(s.roi.shape)
@@ -418,7 +497,9 @@ class Editor:
     def close(self) -> None:
         """Stop polling, stop a running edit (it checkpoints), tell the open pages, stop the server."""
         self._stop.set()
+        self._render_wake.set()
         self._thread.join(timeout=5)
+        self._render_thread.join(timeout=10)
         self.session.close()
         with contextlib.suppress(Exception):  # the pages keep this last state; viser dims them once disconnected
             self.status.value = STOPPED_STATUS

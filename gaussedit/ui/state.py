@@ -47,6 +47,7 @@ class UiConfig:
         roi: the starting ROI spec; None: the demo's cube, or a box around the middle of the scene.
         pipeline, prompt, category, iterations, preview_every, seed: the starting values of the edit form.
         overrides: ``--set KEY=VALUE`` items passed to every run.
+        view: the starting 3D view, ``"splats"`` (drawn by the browser) or ``"rendered"`` (on the server).
     """
 
     scene: Path | None = None
@@ -63,6 +64,7 @@ class UiConfig:
     preview_every: int = 50
     seed: int | None = None
     overrides: tuple[str, ...] = ()
+    view: str = "splats"
 
 
 @dataclass(frozen=True)

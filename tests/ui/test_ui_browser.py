@@ -446,3 +446,47 @@ def test_typed_values_arrive_as_typed_or_are_refused_in_sight(browser_tools, tmp
         page.until_value("Status", lambda v: v.startswith("the editor has stopped"), "said the editor stopped")
         page.shown("Connecting...")
         page.viewport("typed-server-gone")
+
+
+def _frame_number(text: str) -> int:
+    match = re.search(r"frame (\d+)$", text)
+    return int(match.group(1)) if match else 0
+
+
+def test_the_server_rendered_view_follows_the_camera_on_a_large_scene(browser_tools, tmp_path, shared_data):
+    """plant.splat (113,648 Gaussians) with ``--view rendered``: the page shows the server's images, a drag on the
+    canvas moves the camera and a new image of the scene from there follows, first at the adaptive scale, then
+    at full size. The times are printed (this machine: docs/ui.md), not asserted."""
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.by import By
+
+    plant = shared_data / "splat" / "plant.splat"
+    if not plant.is_file():
+        pytest.skip(f"{plant} is not there (shared/data, see its README)")
+    for old in ARTIFACTS.glob("server-*.png"):
+        old.unlink()
+    with _Deadline(DEADLINE_S), open_editor(browser_tools, tmp_path, str(plant), "--view", "rendered") as page:
+        page.until_value("Server view", lambda v: "(scale 1.00)" in v, "rendered a full-size frame")
+        time.sleep(0.5)  # the image drawn behind the gizmo
+        before = page.viewport("server-0-first")
+        assert _not_blank(before)[1] > 0.05, _not_blank(before)
+        first = _frame_number(page.value("Server view"))
+        canvas = page.driver.find_element(By.TAG_NAME, "canvas")
+        start = time.monotonic()
+        # Orbit from an empty part of the view (the gizmo sits in the middle), in steps as a hand moves.
+        drag = ActionChains(page.driver).move_to_element_with_offset(canvas, -450, 250).click_and_hold()
+        for _ in range(8):
+            drag = drag.move_by_offset(20, -5).pause(0.03)
+        drag.release().perform()
+        released = time.monotonic()
+        page.until_value("Server view", lambda v: _frame_number(v) > first, "rendered the moved camera")
+        page.until_value("Server view", lambda v: _frame_number(v) > first and "(scale 1.00)" in v,
+                         "refined the still camera to full size")  # fmt: skip
+        full_s, full = time.monotonic() - released, page.value("Server view")
+        time.sleep(0.5)
+        after = page.viewport("server-1-moved")
+        assert _not_blank(after)[1] > 0.05, _not_blank(after)
+        assert _mismatch(before, after) > 0.05, _mismatch(before, after)  # the scene seen from elsewhere
+        print(f"server view on plant.splat: the drag took {released - start:.1f} s in software WebGL, "
+              f"{_frame_number(full) - first} frames came meanwhile; the full-size frame of where it stopped was "
+              f"read {full_s:.2f} s after the release: {full}")
