@@ -78,6 +78,7 @@ class Editor:
         self._roi_dirty = threading.Event()
         self._number_fields: dict[int, NumberField] = {}
         self._fields_changed_at: float | None = None  # when a ROI field was last typed into, until it is read
+        self._last_state = "idle"
         self._splats: Any = None
         self._cameras: dict[int, tuple[BrowserCamera, float]] = {}  # client id -> (newest camera, its arrival)
         self._drawn: dict[int, tuple[BrowserCamera, float, int]] = {}  # client id -> what its image shows
@@ -487,6 +488,9 @@ class Editor:
             p = result.progress
             self.progress.value = round(100.0 * p.fraction, 1)
             self.progress_text.value = f"{p.total if p.done else p.step} of {p.total}"
+        if result.state == "failed" and self._last_state != "failed":  # where the user looks, not only in Status
+            self._notify("Run failed", result.status)
+        self._last_state = result.state
         if result.state != "idle":
             busy = result.state in ("running", "stopping")
             self.run_button.disabled = busy

@@ -28,6 +28,7 @@ from gaussedit.ui.roi_model import RoiModel, euler_deg_to_wxyz, wireframe_segmen
 from gaussedit.ui.splats import splat_arrays
 from gaussedit.ui.state import EditForm
 from gaussedit.ui.worker import EditJob, next_run_dir, wait_until
+from ui_helpers import TINY
 
 DEMO = cube_on_ground()
 
@@ -587,3 +588,25 @@ def _look_at_origin_wxyz(eye):
 
     viewmat = look_at(torch.tensor([eye], dtype=torch.float64), torch.zeros(1, 3, dtype=torch.float64))[0]
     return tuple(rotation_matrix_to_quaternion(viewmat[:3, :3].T[None])[0].tolist())
+
+
+def test_a_failed_run_is_notified_once(tmp_path):
+    pytest.importorskip("viser")
+    from gaussedit.ui.app import start
+    from gaussedit.ui.state import UiConfig
+
+    editor = start(UiConfig(workspace=tmp_path / "ws", port=0, overrides=TINY))
+    notes = []
+    editor._notify = lambda title, body: notes.append((title, body))
+    try:
+        (tmp_path / "ws" / "bad.toml").write_text("this is not = = toml")
+        editor.rescan_button.value = True
+        editor.pipeline.value = "workspace/bad.toml"
+        editor.iterations.value = "3"
+        editor.run_button.value = True
+        assert wait_until(lambda: notes, 90), editor.status.value
+        time.sleep(1.0)  # later polls see the same failed state: no second notification
+        assert len(notes) == 1 and notes[0][0] == "Run failed" and "failed" in notes[0][1]
+        assert str(tmp_path) not in notes[0][1]  # the folder's label, not its server path
+    finally:
+        editor.close()
