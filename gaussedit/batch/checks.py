@@ -112,7 +112,10 @@ def _check_job(job: Job, registry: Any, scenes: dict[Path, tuple[str, Any, int]]
     _check_components(config, registry, fail)
 
     fingerprint, means, count = _scene_info(job, scenes, fail)
-    inside = int(roi.contains(means).sum())
+    try:
+        inside = int(roi.select_rows(means, fingerprint).sum())
+    except GaussEditError as exc:  # a selection of another scene
+        raise fail("roi", exc) from None
     if inside == 0:
         lo, hi = means.min(0).values.tolist(), means.max(0).values.tolist()
         box = ",".join(f"{v:.3g}" for v in (*lo, *hi))

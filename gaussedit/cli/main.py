@@ -55,6 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
         cmd_pipelines,
         cmd_plugins,
         cmd_render,
+        cmd_select,
         cmd_ui,
     )
 
@@ -67,8 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for module in (cmd_edit, cmd_concept, cmd_info, cmd_convert, cmd_render, cmd_export_mesh, cmd_eval, cmd_plugins,
-                   cmd_pipelines, cmd_ui, cmd_batch, cmd_doctor):
+    for module in (cmd_edit, cmd_concept, cmd_info, cmd_convert, cmd_render, cmd_select, cmd_export_mesh, cmd_eval,
+                   cmd_plugins, cmd_pipelines, cmd_ui, cmd_batch, cmd_doctor):
         module.register(sub)
     return parser
 

@@ -306,7 +306,9 @@ def _select(gaussians: Gaussians, roi: ROI | str | None, min_opacity: float) -> 
         from gaussedit.scene.roi import parse_roi
 
         region = parse_roi(roi) if isinstance(roi, str) else roi
-        mask = region.contains(gaussians.means.detach())
+        from gaussedit.scene.fingerprint import scene_fingerprint
+
+        mask = region.select_rows(gaussians.means.detach(), lambda: scene_fingerprint(gaussians))
         if not bool(mask.any()):
             raise MeshError(
                 f"ROI {region.to_spec()} contains none of the scene's {n} Gaussians; move or enlarge the ROI"

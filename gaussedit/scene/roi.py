@@ -21,7 +21,6 @@ box, the radius of a sphere. The engine places training cameras at multiples of 
 
 from __future__ import annotations
 
-import abc
 import logging
 import math
 from collections.abc import Mapping, Sequence
@@ -38,6 +37,7 @@ from gaussedit.cameras.rotations import (
 )
 from gaussedit.errors import ConfigError
 from gaussedit.scene.gaussians import Gaussians
+from gaussedit.scene.region import ROI
 
 logger = logging.getLogger(__name__)
 
@@ -49,7 +49,9 @@ ROI_FORMS = {
 """ROI type -> its spec-string form."""
 
 _ALIASES = {"box": "box", "aabb": "box", "sphere": "sphere", "obb": "obb"}
-_ALL_FORMS = " or ".join(ROI_FORMS.values())
+SELECT_FORM = "select:FILE.safetensors"
+"""The spec form of a saved selection (:mod:`gaussedit.scene.selection`)."""
+_ALL_FORMS = " or ".join([*ROI_FORMS.values(), SELECT_FORM])
 
 
 def _fmt(v: float) -> str:
@@ -66,75 +68,6 @@ def _vec3(value: Any, what: str) -> tuple[float, float, float]:
     if len(seq) != 3 or not all(math.isfinite(v) for v in seq):
         raise ConfigError(f"ROI {what} is {value!r}; expected three finite numbers [x, y, z]")
     return seq[0], seq[1], seq[2]
-
-
-class ROI(abc.ABC):
-    """A closed region of world space. Subclasses are immutable; their tensors are float64 on the CPU."""
-
-    kind: str = ""
-
-    @property
-    @abc.abstractmethod
-    def center(self) -> Tensor:
-        """(3,) float64 centre in world coordinates."""
-
-    @property
-    @abc.abstractmethod
-    def half_extents(self) -> Tensor:
-        """(3,) float64 half sizes along the ROI's own axes (the radius, three times, for a sphere)."""
-
-    @property
-    def rotation(self) -> Tensor:
-        """(3, 3) float64 local-to-world rotation; columns are the ROI's axes in world coordinates."""
-        return torch.eye(3, dtype=torch.float64)
-
-    @property
-    def radius_scale(self) -> float:
-        """Scene-unit size used for camera distances: the half diagonal of a box, the radius of a sphere."""
-        return float(self.half_extents.norm())
-
-    @abc.abstractmethod
-    def contains(self, points: Tensor) -> Tensor:
-        """Which points lie inside (boundary included).
-
-        Args:
-            points: (N, 3) floating world positions, any device.
-
-        Returns:
-            (N,) bool on the device of ``points`` (the test runs in float64).
-        """
-
-    @abc.abstractmethod
-    def to_spec(self) -> str:
-        """The spec string :func:`parse_roi` reads back to an equal ROI."""
-
-    @abc.abstractmethod
-    def _sample_local(self, n: int, generator: torch.Generator) -> Tensor:
-        """(n, 3) float64 CPU points inside, in world coordinates."""
-
-    def sample_uniform(
-        self, n: int, generator: torch.Generator, *, dtype: torch.dtype = torch.float32, device: Any = None
-    ) -> Tensor:
-        """``n`` points drawn uniformly inside the ROI (by volume) from ``generator``.
-
-        Returns:
-            (n, 3) points in ``dtype`` on ``device`` (CPU by default).
-        """
-        return self._sample_local(int(n), generator).to(device=device, dtype=dtype)
-
-    def world_bounds(self) -> tuple[Tensor, Tensor]:
-        """(min (3,), max (3,)) float64 axis-aligned bounds of the ROI in world coordinates."""
-        extent = self.rotation.abs() @ self.half_extents
-        return self.center - extent, self.center + extent
-
-    def __repr__(self) -> str:
-        return f"{type(self).__name__}({self.to_spec()!r})"
-
-    def __eq__(self, other: object) -> bool:
-        return isinstance(other, ROI) and self.to_spec() == other.to_spec()
-
-    def __hash__(self) -> int:
-        return hash(self.to_spec())
 
 
 def _uniform(n: int, generator: torch.Generator) -> Tensor:
@@ -326,6 +259,12 @@ def parse_roi(spec: str) -> ROI:
     if not isinstance(spec, str):
         raise ConfigError(f"ROI is {spec!r}; expected a string like {_ALL_FORMS}")
     head, sep, body = spec.strip().partition(":")
+    if sep and head.strip().lower() == "select":
+        from gaussedit.scene.selection import Selection
+
+        if not body.strip():
+            raise ConfigError(f"ROI {spec!r} names no file; expected {SELECT_FORM}")
+        return Selection.load(body.strip())
     kind = _ALIASES.get(head.strip().lower())
     if not sep or kind is None:
         raise ConfigError(f"ROI {spec!r} is not valid; expected {_ALL_FORMS}")
@@ -389,6 +328,11 @@ def roi_from_mapping(mapping: Mapping[str, Any]) -> ROI:
         return parse_roi(mapping)
     if not isinstance(mapping, Mapping):
         raise ConfigError(f"ROI is {mapping!r}; expected a table with 'type' or a string like {_ALL_FORMS}")
+    if str(mapping.get("type", "")).strip().lower() == "select":
+        extra = sorted(set(mapping) - {"type", "path"})
+        if extra or "path" not in mapping:
+            raise ConfigError("ROI select takes one key, path (the selection file): {type = \"select\", path = ...}")
+        return parse_roi(f"select:{mapping['path']}")
     if "spec" in mapping:
         extra = sorted(set(mapping) - {"spec"})
         if extra:
@@ -466,7 +410,7 @@ def split_scene(gaussians: Gaussians, roi: ROI) -> RoiSplit:
     n = len(gaussians)
     if n == 0:
         raise ConfigError("the scene has no Gaussians, so no ROI can select any; load a non-empty scene")
-    mask = roi.contains(gaussians.means)
+    mask = roi.select_rows(gaussians.means, lambda: _fingerprint(gaussians))
     n_inside = int(mask.sum())
     if n_inside == 0:
         lo, hi = gaussians.bounding_box()
@@ -478,3 +422,9 @@ def split_scene(gaussians: Gaussians, roi: ROI) -> RoiSplit:
     split = RoiSplit(roi, mask, gaussians.subset(mask), gaussians.subset(~mask), n_inside, n - n_inside)
     logger.info("ROI %s: %d Gaussians inside (G_in), %d outside (G_n)", roi.to_spec(), n_inside, n - n_inside)
     return split
+
+
+def _fingerprint(gaussians: Gaussians) -> str:
+    from gaussedit.scene.fingerprint import scene_fingerprint
+
+    return scene_fingerprint(gaussians)

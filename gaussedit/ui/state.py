@@ -188,7 +188,11 @@ class UiSession:
         if pipeline_file is not None:  # --config FILE: its folder is opened (read-only) so the form can name it
             roots.append((pipeline_file.parent.name or "pipelines", pipeline_file.parent, False))
         spec = config.roi or demo_roi
-        roi = RoiModel.from_roi(parse_roi(spec)) if spec else RoiModel.around(scene)
+        parsed = parse_roi(spec) if spec else None
+        if parsed is not None and parsed.kind == "select":
+            raise GaussEditError("the editor places a box or a sphere; use a selection file with gaussedit edit "
+                                 f"--roi {spec} (or pass a box:, sphere: or obb: --roi here)")  # fmt: skip
+        roi = RoiModel.from_roi(parsed) if parsed is not None else RoiModel.around(scene)
         from gaussedit.io.scene_source import detect_scene_up
 
         up = detect_scene_up(scene_path if config.scene is not None else None, scene, override=config.up)
