@@ -392,6 +392,16 @@ def _path(value: str, base: Path) -> Path:
     return p if p.is_absolute() else (base / p)
 
 
+def _roi(value: Any, base: Path) -> Any:
+    """A job's ROI, with a selection file's path (``select:FILE``, ``{type = "select", path = ...}``) taken from
+    the jobs file's folder like every other path."""
+    if isinstance(value, str) and value.strip().lower().startswith("select:"):
+        return f"select:{_path(value.strip()[len('select:'):].strip(), base)}"
+    if isinstance(value, Mapping) and str(value.get("type", "")).lower() == "select" and "path" in value:
+        return {**value, "path": str(_path(str(value["path"]), base))}
+    return value
+
+
 def _pipeline(value: str, base: Path) -> str:
     """A pipeline file (made absolute) or a built-in name: a value ending in .toml, or naming an existing path
     beside the jobs file, is a file."""
@@ -452,7 +462,7 @@ def _resolve(table: Mapping[str, Any], index: int, sweep: int | None, base: Path
         name=table["name"],
         scene=_path(table["scene"], base),
         pipeline=_pipeline(table["pipeline"], base),
-        roi=table.get("roi"),
+        roi=_roi(table.get("roi"), base),
         prompt=prompt,
         image=_path(image, base) if image else None,
         category=category,

@@ -173,3 +173,23 @@ def test_an_edit_refuses_a_selection_of_another_scene_before_any_work(scene_file
                  "--out", str(out)]) == 2  # fmt: skip
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "was made on a scene of" in err[0] and not out.exists()
+
+
+def test_a_batch_job_takes_a_selection_beside_its_jobs_file(scene_file, tmp_path, capsys):
+    """``roi = "select:FILE"`` in a jobs file is relative to the jobs file; a selection of another scene fails the
+    dry run in one line naming the job."""
+    folder = tmp_path / "jobs"
+    folder.mkdir()
+    assert main(["select", str(scene_file), "--roi", CUBE, "--out", str(folder / "cube.safetensors"),
+                 "--preview", "none"]) == 0  # fmt: skip
+    other = tmp_path / "other.ply"
+    save_scene(cube_on_ground(face_resolution=5, ground_spacing=0.5).gaussians, other)
+    jobs = folder / "jobs.toml"
+    jobs.write_text(f'[[job]]\nname = "cube"\nscene = "{scene_file}"\npipeline = "mock"\nprompt = "a red sphere"\n'
+                    'roi = "select:cube.safetensors"\n')  # fmt: skip
+    capsys.readouterr()
+    assert main(["batch", str(jobs), "--out", str(tmp_path / "runs"), "--dry-run"]) == 0, capsys.readouterr().err
+    jobs.write_text(jobs.read_text().replace(str(scene_file), str(other)))
+    assert main(["batch", str(jobs), "--out", str(tmp_path / "runs2"), "--dry-run"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cube" in err[0] and "was made on a scene of" in err[0], err
