@@ -1,0 +1,113 @@
+"""Lifting 2D masks to Gaussians (gaussedit/render/mask_lifting.py) on a scene with two objects on a ground."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from gaussedit.cameras.camera import Cameras
+from gaussedit.cameras.orbit import orbit_views
+from gaussedit.errors import ConfigError
+from gaussedit.registry import Registry
+from gaussedit.render import render_gaussians
+from gaussedit.render.mask_lifting import check_masks, lift_masks, mask_weights
+from gaussedit.scene.gaussians import Gaussians, rgb_to_sh_dc
+from gaussedit.scene.procedural import cube_surface, ground_plane
+
+SIZE = 96
+
+
+def two_objects() -> tuple[Gaussians, torch.Tensor]:
+    """A red cube A and a blue cube B on a grey ground; (scene, A's rows)."""
+    parts, labels = [], []
+    for center, rgb, label in (((-0.8, 0.0, 0.45), (0.9, 0.1, 0.1), 1), ((0.9, 0.3, 0.35), (0.1, 0.2, 0.9), 2)):
+        means, colours, scales = cube_surface(center=center, size=0.7 if label == 1 else 0.5, resolution=8, rgb=rgb)
+        parts.append(Gaussians.from_rgb(means.float(), colours.float(), scales=scales.float(), opacities=0.95))
+        labels.append(torch.full((len(means),), label))
+    means, colours, scales = ground_plane(extent=2.0, spacing=0.1)[:3]
+    parts.append(Gaussians.from_rgb(means.float(), colours.float(), scales=scales.float(), opacities=0.95))
+    labels.append(torch.zeros(len(means), dtype=torch.long))
+    return Gaussians.concat(parts), torch.cat(labels) == 1
+
+
+def views(n: int) -> Cameras:
+    return orbit_views(n, center=(0.0, 0.0, 0.3), radius=4.0, elevation_deg=35.0, fov_deg=50.0, width=SIZE,
+                       height=SIZE)  # fmt: skip
+
+
+def object_masks(renderer, scene: Gaussians, rows: torch.Tensor, cameras: Cameras) -> torch.Tensor:
+    """(C, H, W) 1 where the object's Gaussians are in front: the scene rendered with the object white, the rest
+    black, thresholded at one half."""
+    rgb = torch.where(rows[:, None], 1.0, 0.0).expand(len(scene), 3)
+    indicator = Gaussians(scene.means, scene.log_scales, scene.quats, scene.opacity_logits, rgb_to_sh_dc(rgb),
+                          scene.sh_rest)  # fmt: skip
+    with torch.no_grad():
+        renders, _, _ = render_gaussians(renderer, indicator, cameras)
+    return (renders[..., 0] > 0.5).float()
+
+
+def iou(a: torch.Tensor, b: torch.Tensor) -> float:
+    return float((a & b).sum()) / float((a | b).sum())
+
+
+@pytest.fixture(scope="module", params=["torch", "cpu"])
+def renderer(request):
+    registry = Registry()
+    if request.param not in registry.names("renderer"):
+        pytest.skip(f"renderer {request.param!r} is not installed")
+    return registry.create("renderer", request.param)
+
+
+@pytest.mark.parametrize("n_views, least", [(4, 0.95), (8, 0.98)])
+def test_masks_of_one_object_select_its_gaussians_and_none_of_the_other(renderer, n_views, least):
+    scene, a = two_objects()
+    b = ~a & (scene.means[:, 2] > 0.05)  # B: the other cube (the ground is at z = 0)
+    cameras = views(n_views)
+    weights = mask_weights(renderer, scene, cameras, object_masks(renderer, scene, a, cameras))
+    seen = weights.seen()  # what the views show: a mask can only select those (the cubes' bottoms are hidden)
+    selected = weights.selected()
+    truth = a & seen
+    assert iou(selected, truth) >= least, (iou(selected, truth), int(selected.sum()), int(truth.sum()))
+    assert not bool((selected & b).any())  # none of the other object's
+    assert int(seen[a].sum()) >= 0.8 * int(a.sum())  # most of A is seen, so the test is not vacuous
+
+
+def test_the_weights_are_the_renders_own(renderer):
+    """Σ over Gaussians of the weights at a pixel is that pixel's alpha: the weights sum to the rendered alpha."""
+    scene, a = two_objects()
+    cameras = views(1)
+    ones = torch.ones(1, SIZE, SIZE)
+    weights = mask_weights(renderer, scene, cameras, ones)
+    with torch.no_grad():
+        _, alphas, _ = render_gaussians(renderer, scene, cameras)
+    assert float(weights.outside.abs().max()) < 1e-6
+    torch.testing.assert_close(weights.inside.sum(), alphas.sum().double(), rtol=1e-4, atol=1e-3)
+
+
+def test_the_cpu_kernels_and_the_torch_reference_agree():
+    registry = Registry()
+    if "cpu" not in registry.names("renderer"):
+        pytest.skip("the cpu renderer is not installed")
+    scene, a = two_objects()
+    cameras = views(2)
+    cpu, ref = registry.create("renderer", "cpu"), registry.create("renderer", "torch")
+    masks = object_masks(ref, scene, a, cameras)
+    w_cpu, w_ref = mask_weights(cpu, scene, cameras, masks), mask_weights(ref, scene, cameras, masks)
+    torch.testing.assert_close(w_cpu.inside, w_ref.inside, rtol=1e-3, atol=1e-4)
+    torch.testing.assert_close(w_cpu.outside, w_ref.outside, rtol=1e-3, atol=1e-4)
+
+
+@pytest.mark.parametrize("masks, message", [
+    (torch.ones(2, SIZE, SIZE // 2), r"expected one 96x96 mask per view"),
+    (torch.ones(3, SIZE, SIZE), r"expected one 96x96 mask per view"),
+    (torch.full((2, SIZE, SIZE), 2.0), r"must lie in \[0, 1\]"),
+])  # fmt: skip
+def test_masks_of_the_wrong_size_or_values_are_one_line(masks, message):
+    with pytest.raises(ConfigError, match=message):
+        check_masks(masks, views(2))
+
+
+def test_a_threshold_outside_its_range_is_refused():
+    scene, a = two_objects()
+    with pytest.raises(ConfigError, match="threshold"):
+        lift_masks(Registry().create("renderer", "torch"), scene, views(1), torch.zeros(1, SIZE, SIZE), threshold=1.5)
