@@ -36,6 +36,7 @@ from gaussedit.cameras.rotations import (
     rotation_matrix_to_quaternion,
 )
 from gaussedit.errors import ConfigError
+from gaussedit.scene.fingerprint import scene_fingerprint
 from gaussedit.scene.gaussians import Gaussians
 from gaussedit.scene.region import ROI
 
@@ -410,7 +411,7 @@ def split_scene(gaussians: Gaussians, roi: ROI) -> RoiSplit:
     n = len(gaussians)
     if n == 0:
         raise ConfigError("the scene has no Gaussians, so no ROI can select any; load a non-empty scene")
-    mask = roi.select_rows(gaussians.means, lambda: _fingerprint(gaussians))
+    mask = roi.select_rows(gaussians.means, lambda: scene_fingerprint(gaussians))
     n_inside = int(mask.sum())
     if n_inside == 0:
         lo, hi = gaussians.bounding_box()
@@ -423,8 +424,3 @@ def split_scene(gaussians: Gaussians, roi: ROI) -> RoiSplit:
     logger.info("ROI %s: %d Gaussians inside (G_in), %d outside (G_n)", roi.to_spec(), n_inside, n - n_inside)
     return split
 
-
-def _fingerprint(gaussians: Gaussians) -> str:
-    from gaussedit.scene.fingerprint import scene_fingerprint
-
-    return scene_fingerprint(gaussians)

@@ -27,6 +27,7 @@ import torch
 from torch import Tensor
 
 from gaussedit.errors import ConfigError
+from gaussedit.scene.fingerprint import scene_fingerprint
 from gaussedit.scene.gaussians import Gaussians
 from gaussedit.scene.region import ROI
 
@@ -68,8 +69,6 @@ class Selection(ROI):
     @classmethod
     def from_mask(cls, mask: Tensor, gaussians: Gaussians, *, description: str = "") -> Selection:
         """The selection of ``gaussians``'s rows where ``mask`` (N,) is True (bounds from their centres)."""
-        from gaussedit.scene.fingerprint import scene_fingerprint
-
         mask = torch.as_tensor(mask).detach().to("cpu").bool()
         if mask.shape != (len(gaussians),):
             raise ConfigError(f"a selection of a scene of {len(gaussians)} Gaussians needs a ({len(gaussians)},) "
@@ -83,8 +82,6 @@ class Selection(ROI):
     @classmethod
     def from_roi(cls, roi: ROI, gaussians: Gaussians) -> Selection:
         """The rows of ``gaussians`` that ``roi`` (a shape, or a selection of this scene) selects."""
-        from gaussedit.scene.fingerprint import scene_fingerprint
-
         mask = roi.select_rows(gaussians.means, lambda: scene_fingerprint(gaussians))
         return cls.from_mask(mask, gaussians, description=roi_description(roi))
 
@@ -167,14 +164,6 @@ class Selection(ROI):
     def __sub__(self, other: Selection) -> Selection:
         return self._combine(other, self.mask & ~other.mask, "-", (self._lo, self._hi))
 
-    def tightened(self, gaussians: Gaussians) -> Selection:
-        """The same rows with bounds recomputed from ``gaussians``'s centres (combinations keep conservative
-        bounds: a union's box holds both boxes)."""
-        self.select_rows(gaussians.means, lambda: _fingerprint(gaussians))
-        out = Selection.from_mask(self.mask, gaussians, description=self.description)
-        out.path = self.path
-        return out
-
     # ------------------------------------------------------------------ files
     def file_metadata(self) -> dict[str, str]:
         """The metadata of the selection file (the ``mask`` tensor is ``mask`` as uint8); written by
@@ -224,12 +213,6 @@ class Selection(ROI):
                    description=metadata.get("description", ""))  # fmt: skip
 
 
-def _fingerprint(gaussians: Gaussians) -> str:
-    from gaussedit.scene.fingerprint import scene_fingerprint
-
-    return scene_fingerprint(gaussians)
-
-
 def roi_description(roi: ROI) -> str:
     """How an ROI reads in a selection's description: its spec string, or a selection's own description."""
     if isinstance(roi, Selection):
@@ -272,7 +255,7 @@ class _LazyFingerprint:
 
     def __call__(self) -> str:
         if self._value is None:
-            self._value = _fingerprint(self._gaussians)
+            self._value = scene_fingerprint(self._gaussians)
         return self._value
 
 
