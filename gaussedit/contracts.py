@@ -150,3 +150,16 @@ def check_sampled_cameras(cams: Any, batch: int) -> Any:
     check_tensor("sample", cams.viewmats, "viewmats", (batch, 4, 4))
     check_tensor("sample", cams.Ks, "Ks", (batch, 3, 3))
     return cams
+
+
+def check_segment_mask(out: Any, size: tuple[int, int], name: str = "the segmenter") -> Tensor:
+    """A :class:`~gaussedit.segment.protocol.Segmenter` ``segment`` result: an (H, W) floating mask of the image's
+    ``size`` (H, W), in [0, 1], without gradient; returned as float32 on the CPU."""
+    check_tensor("segment", out, f"the mask of {name}", tuple(size), fix="return an (H, W) float mask of the "
+                 "image's size")  # fmt: skip
+    if out.requires_grad:
+        raise ContractViolation("segment", f"the mask of {name} carries a gradient; segment under torch.no_grad()")
+    lo, hi = float(out.min()), float(out.max())
+    if not (lo >= -1e-6 and hi <= 1 + 1e-6):
+        raise ContractViolation("segment", f"the mask of {name} spans [{lo:.4g}, {hi:.4g}]; return values in [0, 1]")
+    return out.detach().to("cpu", torch.float32).clamp(0.0, 1.0)

@@ -10,17 +10,13 @@ from pathlib import Path
 import torch
 
 from gaussedit.cli.args import finite_float
+from gaussedit.cli.orbit_args import SceneOrbit, add_orbit_arguments, check_orbit_arguments
 from gaussedit.errors import GaussEditError
 
 logger = logging.getLogger(__name__)
 
-LOW_CONFIDENCE = 0.3
-"""Below this an estimated up axis is logged as a warning that suggests ``--up``."""
-
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from gaussedit.scene.up_axis import UP_CHOICES
-
     p = sub.add_parser(
         "render",
         help="render PNG views or a turntable video of a scene",
@@ -38,14 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--cameras", help="transforms.json, cameras.json, training-output or COLMAP model folder instead "
                    "of an orbit (for --out; also gives the up axis)")  # fmt: skip
     p.add_argument("--renderer", default="cpu", help="renderer entry-point name (default: cpu)")
-    p.add_argument("--views", type=int, default=8, help="orbit: number of views (default 8)")
-    p.add_argument("--size", type=int, default=256, help="orbit and turntable: image width and height in pixels "
-                   "(default 256)")  # fmt: skip
-    p.add_argument("--elevation", type=finite_float, default=20.0, help="orbit: elevation in degrees (default 20)")
-    p.add_argument("--fov", type=finite_float, default=50.0, help="orbit: horizontal field of view in degrees")
-    p.add_argument("--radius", type=finite_float, help="orbit: camera distance (default: from the scene's extent)")
-    p.add_argument("--up", default="auto", choices=UP_CHOICES,
-                   help="orbit: world up axis (default auto: from the cameras, else estimated from the scene)")
+    add_orbit_arguments(p, size_help="orbit and turntable: image width and height in pixels")
     p.add_argument("--frames", type=int, default=36, help="turntable: frames in one turn (default 36)")
     p.add_argument("--fps", type=finite_float, default=12.0, help="turntable: frames per second (default 12)")
     p.add_argument(
@@ -89,28 +78,18 @@ def _check_turntable(args: argparse.Namespace) -> Path | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gaussedit.cameras import load_camera_views, load_cameras, orbit_views
+    from gaussedit.cameras import load_cameras
     from gaussedit.io import load_scene
     from gaussedit.io.images import save_png
-    from gaussedit.io.scene_source import detect_scene_up, resolve_scene_source
+    from gaussedit.io.scene_source import resolve_scene_source
     from gaussedit.io.video import write_video
     from gaussedit.registry import Registry
     from gaussedit.render import render_gaussians
-    from gaussedit.render.budget import check_image_size
     from gaussedit.run.folder import check_writable_folder
-    from gaussedit.scene.stats import robust_bounds
 
     if args.out is None and args.turntable is None:
         raise GaussEditError("nothing to write: pass --out DIR for PNG views and/or --turntable FILE.mp4|.gif")
-    if args.views < 1 or args.size < 8:
-        raise GaussEditError("--views must be at least 1 and --size at least 8")
-    check_image_size(args.size, args.size, what="--size", fix="choose a smaller --size")
-    if not -90 <= args.elevation <= 90:
-        raise GaussEditError(f"--elevation {args.elevation:g}: expected degrees in [-90, 90]")
-    if not 0 < args.fov < 180:
-        raise GaussEditError(f"--fov {args.fov:g}: expected degrees in (0, 180)")
-    if args.radius is not None and args.radius <= 0:
-        raise GaussEditError(f"--radius {args.radius:g}: expected a positive distance")
+    check_orbit_arguments(args)
     background = _parse_rgb(args.background)
     out = Path(args.out) if args.out is not None else None
     if out is not None:
@@ -124,19 +103,8 @@ def run(args: argparse.Namespace) -> int:
     if len(scene) == 0:
         raise GaussEditError(f"{args.scene}: the scene has no Gaussians to render")
     cameras = load_cameras(args.cameras) if args.cameras and out is not None else None
-    given = torch.stack([v.viewmat for v in load_camera_views(args.cameras)]) if args.cameras else None
-    up = detect_scene_up(source, scene, override=args.up, cameras=given,
-                         cameras_label=f"--cameras {args.cameras}" if args.cameras else None)  # fmt: skip
-    needs_up = turntable is not None or cameras is None
-    if needs_up:
-        log = logger.warning if up.source in ("scene", "default") and up.confidence < LOW_CONFIDENCE else logger.info
-        log("up axis %s%s", up.describe(), "; pass --up to choose another" if log == logger.warning else "")
-    center, extent = robust_bounds(scene)
-    radius = args.radius if args.radius is not None else float(extent.norm()) * 1.1
-
-    def orbit(n: int):
-        return orbit_views(n, center=center, radius=radius, elevation_deg=args.elevation, fov_deg=args.fov,
-                           width=args.size, height=args.size, up_axis=up.axis)  # fmt: skip
+    orbit = SceneOrbit(args, source, scene, cameras_file=args.cameras,
+                       log_up=turntable is not None or cameras is None).cameras  # fmt: skip
 
     def render_all(cams) -> list[torch.Tensor]:
         images = []

@@ -31,6 +31,7 @@ KINDS: dict[str, str] = {
     "concept": "gaussedit.concepts",
     "encoder": "gaussedit.encoders",
     "stage": "gaussedit.stages",
+    "segmenter": "gaussedit.segmenters",
 }
 """Component kind -> entry-point group. Hook implementations use the separate group ``gaussedit.hooks``.
 

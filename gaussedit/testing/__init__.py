@@ -21,6 +21,7 @@ from gaussedit.testing.conformance import (
     check_refiner,
     check_renderer,
     check_sampler,
+    check_segmenter,
     check_view_sampler,
 )
 from gaussedit.testing.distributions import pip_install, write_distribution
@@ -47,6 +48,7 @@ __all__ = [
     "check_refiner",
     "check_renderer",
     "check_sampler",
+    "check_segmenter",
     "check_stage",
     "check_view_sampler",
     "demo_scene",

@@ -23,6 +23,7 @@ from gaussedit.testing.checker import ConformanceReport
 from gaussedit.testing.image_checks import check_concept, check_encoder, check_refiner
 from gaussedit.testing.model_checks import check_guidance, check_model
 from gaussedit.testing.scene_checks import check_renderer, check_sampler, check_view_sampler
+from gaussedit.testing.segment_check import check_segmenter
 from gaussedit.testing.stage_check import check_stage
 
 CHECKS: dict[str, Callable[..., ConformanceReport]] = {
@@ -35,6 +36,7 @@ CHECKS: dict[str, Callable[..., ConformanceReport]] = {
     "encoder": check_encoder,
     "concept": check_concept,
     "stage": check_stage,
+    "segmenter": check_segmenter,
 }
 """Component kind -> its check."""
 

@@ -129,7 +129,7 @@ def test_the_select_command_writes_the_file_and_a_preview_and_prints_the_count(s
     (["--roi", "box:1,2"], "has 2 numbers"),
     (["--roi", CUBE, "--out-is-txt"], "must end in .safetensors"),
     (["--roi", "select:missing.safetensors"], "does not exist"),
-    (["--roi", CUBE, "--size", "4"], "--size must be at least 8"),
+    (["--roi", CUBE, "--size", "4"], "--size at least 8"),
 ])  # fmt: skip
 def test_bad_select_input_is_one_line_and_writes_nothing(scene_file, tmp_path, capsys, args, message):
     out = tmp_path / ("sel.txt" if "--out-is-txt" in args else "sel.safetensors")
