@@ -171,6 +171,7 @@ def run(args: argparse.Namespace) -> int:
     from gaussedit.registry import Registry
     from gaussedit.scene.roi import parse_roi
     from gaussedit.scene.selection import SELECTION_SUFFIX, Selection, combine
+    from gaussedit.select.cleanup import DEFAULT_FLOATER_SHARE
     from gaussedit.select.lifting import LiftConfig
 
     out = Path(args.out)
@@ -191,7 +192,7 @@ def run(args: argparse.Namespace) -> int:
     renderer = registry.create("renderer", args.renderer) if first is None else None
     segmenter = _segmenter(args, registry) if prompted else None
     config = LiftConfig(threshold=args.threshold, complete_hidden=not args.no_complete,
-                        floater_share=0.0 if args.keep_floaters else LiftConfig.floater_share)  # fmt: skip
+                        floater_share=0.0 if args.keep_floaters else DEFAULT_FLOATER_SHARE)  # fmt: skip
     source = resolve_scene_source(args.scene)
     scene = load_scene(source.file)
     if len(scene) == 0:
@@ -206,9 +207,11 @@ def run(args: argparse.Namespace) -> int:
             raise GaussEditError(f"--view {args.view}: the views are 0 to {count - 1}")
         if prompt is not None:  # before anything is logged
             prompt.check_inside(width, height, f"view {args.view} ({names[args.view]})")
-        orbit = SceneOrbit(args, source, scene, cameras_file=args.cameras, log_up=False)  # render logged it
-        cameras = views.cameras if views is not None else orbit.cameras()
-        first, camera = _lift(args, renderer, segmenter, scene, cameras, names, prompt, config)
+        if views is not None:
+            cameras = views.cameras
+        else:
+            cameras = SceneOrbit(args, source, scene, log_up=False).cameras()  # gaussedit render logged the up axis
+        first, camera = _lift(args, registry, renderer, segmenter, scene, cameras, names, prompt, config)
     selection = combine(scene, first, steps)
     image = selection_preview(scene, selection.mask, size=args.size, source=source, camera=camera,
                               prompt=prompt) if preview is not None else None  # fmt: skip
@@ -222,10 +225,15 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _lift(args, renderer, segmenter, scene, cameras, names, prompt, config):
-    """The lifted first region (a :class:`Selection`) and the camera to preview it from (the clicked view)."""
+def _lift(args, registry, renderer, segmenter, scene, cameras, names, prompt, config):
+    """The lifted first region (a :class:`Selection`) and the camera to preview it from (the clicked view).
+
+    Raises:
+        PluginFailure: the segmenter broke its output contract or raised (exit 1, one line naming it).
+    """
     from gaussedit.contracts import ContractViolation
     from gaussedit.io.masks import load_view_masks
+    from gaussedit.registry.failures import PluginFailure
     from gaussedit.scene.selection import Selection
     from gaussedit.select.lifting import select_from_masks, select_from_prompt
 
@@ -236,7 +244,14 @@ def _lift(args, renderer, segmenter, scene, cameras, names, prompt, config):
     try:
         lifted = select_from_prompt(renderer, segmenter, scene, cameras, args.view, prompt, config)
     except ContractViolation as violation:
-        raise GaussEditError(f"segmenter {args.segmenter!r} broke its contract: {violation.message}") from None
+        raise PluginFailure.raised(registry.info("segmenter", args.segmenter), violation, "output") from violation
+    except GaussEditError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - blamed on the plugin whose code raised, else re-raised as a bug
+        culprit = registry.blame(exc)
+        if culprit is None:
+            raise
+        raise PluginFailure.raised(culprit, exc, "run") from exc
     clicks = " ".join(args.click) + (f" box {args.box}" if args.box else "")
     description = f"{clicks.strip()} on view {args.view} ({segmenter.name})"
     return Selection.from_mask(lifted.mask, scene, description=description), cameras[args.view]

@@ -15,8 +15,10 @@ From each positive point it grows the 4-connected region of pixels reachable thr
 5. Negative points grow regions the same way. Where one meets a positive region, the positive region is split by
    a marker watershed (``skimage.segmentation.watershed`` on the Lab and depth gradient, the positive points
    against the negative ones) and keeps the positive side.
-6. The region's edge: a pixel next to it whose colour lies nearer the region's neighbouring pixels than the
-   outside's (a splat's edge blended with the background, more than half covered) joins it, once.
+6. The region's edge: a pixel next to it (inside the box, not a negative point's region) whose colour lies nearer
+   the region's neighbouring pixels than the outside's (a splat's edge blended with the background, more than half
+   covered) joins it, once, unless it lies across a depth edge (off the region's depth by more than a step and
+   nearer the outside's).
 7. Holes of at most ``hole_area`` pixels inside the region (specks between splats) are filled.
 
 Same inputs, same mask: nothing is random.

@@ -1,17 +1,17 @@
 """Finishing a lifted selection in 3D: hidden Gaussians take their neighbours' label, floaters are dropped.
 
-Masks decide only the Gaussians the views show (:meth:`~gaussedit.render.mask_lifting.MaskWeights.seen`). The
-bottom of a pot on a table, the far side of a cube that no view faces or the inside of an object are never seen,
-yet belong to the object. :func:`complete_hidden` labels them from the seen ones, a wavefront in 3D: each round,
-the label of the nearest seen Gaussian along the scene: a multi-source shortest-path search
-(``scipy.sparse.csgraph.dijkstra``) over the k-nearest-neighbour graph (``scipy.spatial.cKDTree``) from every
-seen Gaussian, each hidden one taking the label of the seen one it is reached from first. A step into Gaussian i
-costs the Mahalanobis distance under i's own covariance (its anisotropy capped at :data:`MAX_ANISOTROPY`), times
-``1 + COLOUR_WEIGHT · |Δrgb|`` (a step into another colour costs more), so a flat splat is reached far sooner through the neighbours in its own plane than through those the same distance
-above or below it. A hidden layer thus takes the label of the surface it continues (the table under the pot from
-the visible table, the pot's bottom from its sides) even where another layer lies as close as the neighbours
-within it. Hidden Gaussians no seen one reaches stay unselected. What is hidden inside an object is completed with
-it: clicking a pot also takes the splats buried under its soil's surface (the soil's visible surface stays out);
+Masks decide only the Gaussians the views show (:meth:`~gaussedit.render.mask_lifting.MaskWeights.seen`). The bottom
+of a pot on a table, the far side of a cube that no view faces or the inside of an object are never seen, yet belong
+to the object. :func:`complete_hidden` gives each of them the label of the nearest seen Gaussian along the scene: a
+multi-source shortest-path search (``scipy.sparse.csgraph.dijkstra``) over the k-nearest-neighbour graph
+(``scipy.spatial.cKDTree``) from every seen Gaussian, each hidden one taking the label of the seen one it is reached
+from first. A step into Gaussian i costs the Mahalanobis distance under i's own covariance (its anisotropy capped at
+:data:`MAX_ANISOTROPY`), times ``1 + COLOUR_WEIGHT · |Δrgb|`` (a step into another colour costs more), so a flat
+splat is reached far sooner through the neighbours in its own plane than through those the same distance above or
+below it. A hidden layer thus takes the label of the surface it continues (the table under the pot from the visible
+table, the pot's bottom from its sides) even where another layer lies as close as the neighbours within it. Hidden
+Gaussians no seen one reaches stay unselected. What is hidden inside an object is completed with it: clicking a pot
+also takes the splats buried under its soil's surface (the soil's visible surface stays out);
 ``complete_hidden=False`` (``gaussedit select --no-complete``) keeps to what the views show.
 
 :func:`drop_floaters` keeps the selected Gaussians whose 3D piece holds at least ``min_share`` of the selection:
@@ -32,11 +32,11 @@ from gaussedit.scene.gaussians import Gaussians, sh_dc_to_rgb
 
 logger = logging.getLogger(__name__)
 
-DEFAULT_NEIGHBOURS = 8
+DEFAULT_NEIGHBOURS = 16
 """k of the k-nearest-neighbour graph both steps use."""
 
 MAX_ANISOTROPY = 100.0
-"""A Gaussian's shortest axis counts as at least its longest over this, in the Mahalanobis distance of the votes."""
+"""A Gaussian's shortest axis counts as at least its longest over this, in the Mahalanobis step costs."""
 
 COLOUR_WEIGHT = 8.0
 """A step between Gaussians of different colours costs ``1 + COLOUR_WEIGHT · |Δrgb|`` times more."""
@@ -46,8 +46,9 @@ DEFAULT_FLOATER_SHARE = 0.02
 
 
 def complete_hidden(gaussians: Gaussians, selected: Tensor, decided: Tensor, *,
-                    neighbours: int = 2 * DEFAULT_NEIGHBOURS) -> Tensor:  # fmt: skip
-    """(N,) bool: ``selected`` on the ``decided`` rows, the wavefront majority (module docstring) on the rest.
+                    neighbours: int = DEFAULT_NEIGHBOURS) -> Tensor:  # fmt: skip
+    """(N,) bool: ``selected`` on the ``decided`` rows; on the rest, the label of the decided row each is reached
+    from first (module docstring).
 
     Args:
         gaussians: the N Gaussians (centres, scales and rotations are used).
@@ -98,7 +99,7 @@ def _mahalanobis(gaussians: Gaussians, rows: np.ndarray, index: np.ndarray, poin
 
 
 def drop_floaters(gaussians: Gaussians, selected: Tensor, *, min_share: float = DEFAULT_FLOATER_SHARE,
-                  neighbours: int = 2 * DEFAULT_NEIGHBOURS) -> Tensor:  # fmt: skip
+                  neighbours: int = DEFAULT_NEIGHBOURS) -> Tensor:  # fmt: skip
     """(N,) bool: ``selected`` without its 3D pieces of less than ``min_share`` of it (module docstring)."""
     sel = selected.detach().to("cpu", torch.bool).numpy().copy()
     rows = np.flatnonzero(sel)

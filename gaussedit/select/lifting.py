@@ -2,7 +2,7 @@
 
 **From masks** (:func:`select_from_masks`): the masks' alpha-blending weights decide the Gaussians the views show
 (FlashSplat's majority, :mod:`gaussedit.render.mask_lifting`); :mod:`gaussedit.select.cleanup` then gives hidden
-Gaussians their neighbours' label and drops floaters.
+Gaussians the label of the nearest seen one and drops floaters.
 
 **From a prompt on one view** (:func:`select_from_prompt`), the way SAGA and GaussianEditor carry one click to
 every view:
@@ -31,6 +31,7 @@ import torch
 from torch import Tensor
 
 from gaussedit.cameras.camera import Cameras
+from gaussedit.contracts import check_segment_mask
 from gaussedit.errors import ConfigError
 from gaussedit.protocols import Renderer
 from gaussedit.render import render_gaussians
@@ -60,7 +61,8 @@ class LiftConfig:
     Attributes:
         threshold: a Gaussian is selected when more than this share of its weight falls inside the masks.
         min_visibility: a Gaussian getting less than this share of its unoccluded weight is left undecided.
-        complete_hidden: undecided Gaussians take their 3D neighbours' majority (:mod:`gaussedit.select.cleanup`).
+        complete_hidden: undecided Gaussians take the label of the nearest decided one along the scene
+            (:mod:`gaussedit.select.cleanup`).
         floater_share: selected 3D pieces holding less than this share of the selection are dropped (0: none).
     """
 
@@ -184,8 +186,6 @@ def select_from_prompt(renderer: Renderer, segmenter: Segmenter, scene: Gaussian
 
 
 def _segment(segmenter: Segmenter, views: RenderedViews, v: int, prompt: SegmentPrompt) -> Tensor:
-    from gaussedit.contracts import check_segment_mask
-
     mask = segmenter.segment(views.images[v], prompt, depth=views.depths[v], alpha=views.alphas[v])
     return check_segment_mask(mask, tuple(views.alphas.shape[1:]), getattr(segmenter, "name", "segmenter"))
 

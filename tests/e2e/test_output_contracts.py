@@ -131,6 +131,27 @@ class OneShort(Counted):
 ONE_SHORT = ComponentSpec(kind="view_sampler", description="one camera short", config=NoSettings,
                           build=lambda config, context: OneShort(context.registry.create(
                               "view_sampler", "orbit", {"width": 32, "height": 32}, context)))
+
+
+class HalfMask:
+    name, fingerprint = "half-mask", "0"
+
+    def segment(self, image, prompt, *, depth=None, alpha=None):
+        import torch
+
+        return torch.ones(image.shape[0] // 2, image.shape[1])
+
+
+class Boom:
+    name, fingerprint = "boom", "0"
+
+    def segment(self, image, prompt, *, depth=None, alpha=None):
+        raise ValueError("boom")
+
+
+HALF_MASK = ComponentSpec(kind="segmenter", description="a mask of half the rows", config=NoSettings,
+                          build=lambda config, context: HalfMask())
+BOOM = ComponentSpec(kind="segmenter", description="raises", config=NoSettings, build=lambda config, context: Boom())
 '''
 
 ENTRY_POINTS = {
@@ -141,6 +162,7 @@ ENTRY_POINTS = {
     "gaussedit.renderers": {"two-channels": "contract_breakers:TWO_CHANNELS"},
     "gaussedit.refiners": {"too-bright": "contract_breakers:TOO_BRIGHT"},
     "gaussedit.view_samplers": {"one-short": "contract_breakers:ONE_SHORT"},
+    "gaussedit.segmenters": {"half-mask": "contract_breakers:HALF_MASK", "boom": "contract_breakers:BOOM"},
 }  # fmt: skip
 
 CASES = {
@@ -211,3 +233,17 @@ def test_debug_shows_the_traceback(site, tmp_path, demo_scene, demo_scene_file):
                                              ["guidance={name = 'vector-loss'}"]))  # fmt: skip
     assert result.returncode == 1
     assert "Traceback" in result.stderr and "ContractViolation" in result.stderr
+
+
+@pytest.mark.parametrize("segmenter, line", [
+    ("half-mask", "segmenter 'half-mask' (contract-breakers 1.0.0) broke its output contract [segment]: the mask of "
+                  "half-mask has shape (32, 64), expected (64, 64); return an (H, W) float mask of the image's size"),
+    ("boom", "segmenter 'boom' (contract-breakers 1.0.0) raised ValueError: boom"),
+])  # fmt: skip
+def test_a_broken_segmenter_stops_select_with_one_line_naming_it(site, tmp_path, demo_scene_file, segmenter, line):
+    out = tmp_path / "sel.safetensors"
+    result = cli(site, "select", str(demo_scene_file), "--click", "32,32", "--views", "2", "--size", "64",
+                 "--segmenter", segmenter, "--out", str(out))  # fmt: skip
+    assert result.returncode == 1, result.stderr[-3000:]
+    assert result.stderr.strip().splitlines() == [f"gaussedit select: {line}"], result.stderr[-3000:]
+    assert not out.exists() and not out.with_suffix(".png").exists()
