@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -79,6 +81,20 @@ def test_masks_made_elsewhere_select_what_they_cover(tmp_path, scene_file):
     assert main(["select", str(scene_file), "--masks", str(masks), *ORBIT, "--out", str(lifted)]) == 0
     chosen = Selection.load(lifted).mask
     assert float((chosen & rows).sum()) / float((chosen | rows).sum()) >= 0.95
+    # the same cameras as a NeRF transforms.json, the masks named after its views' images (r_0.png, ...)
+    flip = torch.diag(torch.tensor([1.0, -1.0, -1.0, 1.0]))  # OpenCV <-> OpenGL camera axes
+    frames = [{"file_path": f"images/r_{i}", "transform_matrix": (torch.linalg.inv(cams.viewmats[i]) @ flip).tolist()}
+              for i in range(4)]  # fmt: skip
+    transforms = tmp_path / "transforms.json"
+    transforms.write_text(json.dumps({"fl_x": float(cams.Ks[0, 0, 0]), "w": 128, "h": 128, "frames": frames}))
+    named = tmp_path / "named"
+    named.mkdir()
+    for i in range(4):
+        (named / f"r_{i}.png").write_bytes((masks / f"view_{i:03d}.png").read_bytes())
+    again = tmp_path / "named.safetensors"
+    assert main(["select", str(scene_file), "--masks", str(named), "--cameras", str(transforms), "--out",
+                 str(again)]) == 0  # fmt: skip
+    assert torch.equal(Selection.load(again).mask, chosen)
 
 
 @pytest.mark.parametrize("args, message", [
