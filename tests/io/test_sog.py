@@ -3,7 +3,7 @@ scenes through the CLI, and agreement with splat-transform's and gsply's decodes
 
 Synthetic scenes are written here with Pillow's lossless WebP encoder (``exact=True`` keeps the colour of
 transparent pixels), so the unit tests need no other tool. The agreement tests use splat-transform through the
-``splat_transform`` fixture of ``test_spz.py`` (same cache, same skips) and gsply with imagecodecs (PyPI).
+``splat_transform`` fixture of ``test_spz_other_tools.py`` (same cache, same skips) and gsply with imagecodecs (PyPI).
 
 Tolerances (per field, and why):
 
@@ -35,7 +35,8 @@ import pytest
 import torch
 from mutation_fuzz import fuzz_load
 from PIL import Image
-from test_spz import _host, _shared, _sigmoid, splat_transform  # noqa: F401 - the shared tool fixture
+from spz_compare import host, sigmoid
+from test_spz_other_tools import _shared, splat_transform  # noqa: F401 - the shared tool fixture
 
 from gaussedit.cli.main import main
 from gaussedit.errors import SceneFormatError
@@ -389,7 +390,7 @@ def sog_conversions(splat_transform, shared_data, tmp_path_factory):  # noqa: F8
 
 def assert_same_sog_decode(ours: Gaussians, theirs: dict[str, np.ndarray], what: str) -> dict[str, float]:
     """Two decoders of the same SOG files (module docstring). Returns max abs differences."""
-    a = _host(ours)
+    a = host(ours)
     diffs = {}
     for name in ("log_scales", "sh_dc", "sh_rest"):
         np.testing.assert_array_equal(a[name], theirs[name], err_msg=f"{what}: {name}")
@@ -402,7 +403,7 @@ def assert_same_sog_decode(ours: Gaussians, theirs: dict[str, np.ndarray], what:
     inner = np.abs(mine) < 6.9
     diffs["opacity_logits"] = float(np.max(np.abs(mine[inner] - other[inner]), initial=0.0))
     assert diffs["opacity_logits"] <= 5e-5, f"{what}: opacity logits differ by {diffs['opacity_logits']}"
-    diffs["opacity"] = float(np.max(np.abs(_sigmoid(mine) - _sigmoid(other)), initial=0.0))
+    diffs["opacity"] = float(np.max(np.abs(sigmoid(mine) - sigmoid(other)), initial=0.0))
     assert diffs["opacity"] <= 0.25 / 255 + 1e-6, f"{what}: opacities differ by {diffs['opacity']}"
     return diffs
 
@@ -411,7 +412,7 @@ def assert_sog_within_quantisation(ours: Gaussians, source: Gaussians, meta: dic
     """Our decode against the encoded scene, matched by position (module docstring)."""
     from scipy.spatial import cKDTree
 
-    d, s = _host(ours), _host(source)
+    d, s = host(ours), host(source)
     dist, idx = cKDTree(s["means"]).query(d["means"], k=2)
     unique = dist[:, 1] > 10 * dist[:, 0] + 1e-12  # positions that identify one source Gaussian
     assert unique.mean() > 0.99, f"{what}: only {unique.mean():.3f} of the Gaussians match a source position"
@@ -431,7 +432,7 @@ def assert_sog_within_quantisation(ours: Gaussians, source: Gaussians, meta: dic
     q = q * np.where(np.sum(q * r, axis=1, keepdims=True) < 0, -1.0, 1.0)
     out["quats"] = float(np.max(np.abs(q - r)))
     assert out["quats"] <= 0.02, f"{what}: quats off by {out['quats']}"
-    out["opacity"] = float(np.max(np.abs(_sigmoid(dec["opacity_logits"]) - _sigmoid(src["opacity_logits"]))))
+    out["opacity"] = float(np.max(np.abs(sigmoid(dec["opacity_logits"]) - sigmoid(src["opacity_logits"]))))
     assert out["opacity"] <= 1 / 255 + 1e-6, f"{what}: opacity off by {out['opacity']}"
     for field, key in (("log_scales", "scales"), ("sh_dc", "sh0")):
         codebook = np.sort(np.asarray(meta[key]["codebook"], np.float32).astype(np.float64))
@@ -459,7 +460,7 @@ def test_splat_transform_sog_files(sog_conversions, folder, name):
     reads the same, and the decode matches the source within SOG's quantisation."""
     bundle = sog_conversions(folder, name, "sog")
     ours = load_scene(bundle)
-    theirs = _host(load_scene(sog_conversions(folder, name, "sog.ply")))
+    theirs = host(load_scene(sog_conversions(folder, name, "sog.ply")))
     diffs = assert_same_sog_decode(ours, theirs, "splat-transform")
     print(f"{name}: ours vs splat-transform: " + ", ".join(f"{k} {v:.3g}" for k, v in diffs.items()))
     source = load_scene(sog_conversions(folder, name, "ply"))
