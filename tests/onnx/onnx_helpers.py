@@ -1,8 +1,16 @@
-"""Helpers of the ONNX model tests: cameras and the torch reference of a tiny export."""
+"""Helpers of the ONNX model tests: cameras, the torch reference of a tiny export, exporting a module the way
+diffusers / optimum do and running onnxruntime."""
 
 from __future__ import annotations
 
+import warnings
+from pathlib import Path
+
+import numpy as np
+import onnx
+import onnxruntime as ort
 import torch
+from torch import nn
 
 from gaussedit.cameras.camera import Cameras, intrinsics_from_fov, look_at
 from gaussedit.models.tokenizer import load_clip_tokenizer
@@ -35,3 +43,18 @@ def torch_reference(pipe, *, timestep_dtype: torch.dtype = torch.int64) -> objec
             name="torch-reference",
         )
     )
+
+
+def export(module: nn.Module, args: tuple, path: Path, input_names: list[str], output_names: list[str],
+           dynamic_axes: dict[str, dict[int, str]]) -> Path:
+    """Export with the legacy TorchScript exporter at opset 17 (its deprecation and tracer warnings silenced)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(module.eval(), args, str(path), input_names=input_names, output_names=output_names,
+                          dynamic_axes=dynamic_axes, opset_version=17, dynamo=False)
+    return path
+
+
+def ort_run(model_or_path: onnx.ModelProto | Path, feeds: dict[str, np.ndarray]) -> list[np.ndarray]:
+    source = model_or_path.SerializeToString() if isinstance(model_or_path, onnx.ModelProto) else str(model_or_path)
+    return ort.InferenceSession(source, providers=["CPUExecutionProvider"]).run(None, feeds)
