@@ -105,6 +105,8 @@ def test_masks_made_elsewhere_select_what_they_cover(tmp_path, scene_file):
     (["--box", "1,2,3"], "--box '1,2,3': expected X0,Y0,X1,Y1"),
     (["--box", "10,10,5,20"], "is empty"),
     (["--click", "3,4", "--view", "4"], "--view 4: the views are 0 to 3"),
+    (["--click", "3,4", "--view", "-1"], "--view -1: the views are 0 to 3"),
+    (["--click", "3,4", "--threshold", "1.5"], "the lifting threshold is 1.5; expected a share in [0, 1)"),
     (["--click", "3,4", "--segmenter", "nosuch"], "nosuch"),
     (["--click", "3,4", "--segmenter-param", "colour_tolerance=-1"], "colour_tolerance"),
     (["--click", "3,4", "--segmenter-param", "oops"], "expected KEY=VALUE"),
@@ -131,3 +133,11 @@ def test_bad_clicks_and_masks_are_one_line_and_write_nothing(tmp_path, scene_fil
     assert captured.out == "" and len(captured.err.strip().splitlines()) == 1, captured.err
     assert message in captured.err, captured.err
     assert not out.exists() and not out.with_suffix(".png").exists() and scene_file.read_bytes() == before
+
+
+def test_a_threshold_that_is_not_a_number_is_argparses_one_line(tmp_path, scene_file, capsys):
+    out = tmp_path / "sel.safetensors"
+    with pytest.raises(SystemExit) as exit_info:
+        main(["select", str(scene_file), "--click", "3,4", "--threshold", "nan", "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exit_info.value.code == 2 and "expected a finite number, got 'nan'" in err[-1] and not out.exists()
