@@ -21,7 +21,9 @@ little weight it gets falls inside the object's masks; FlashSplat's assignment w
 the floor (default 0.1) such Gaussians are left out, while thin faces seen edge-on (small weight, but all of
 what they could get) stay in.
 
-The weights come from the renderer itself, so any differentiable renderer (``torch``, ``cpu``, ``gsplat``) gives
+The footprint's projection is the render's own (its ``conics``, ``means2d`` and ``radii`` meta, as gsplat reports
+them; a renderer without them gets :func:`unoccluded_footprint`'s). The weights come from the renderer itself, so
+any differentiable renderer (``torch``, ``cpu``, ``gsplat``) gives
 them exactly: rendering constant colours (degree-0 SH, 0.5 everywhere, so no clamp is active) the colour's
 gradient of ``Σ_p m_p C_p,red + (1 - m_p) C_p,green`` is ``SH_C0 · (W_in, W_out)`` per Gaussian, one forward and
 one backward per view, no gradient kept for anything else.
@@ -120,10 +122,10 @@ def mask_weights(renderer: Renderer, gaussians: Gaussians, cameras: Cameras, mas
     n = len(g)
     inside = torch.zeros(n, dtype=torch.float64)
     outside = torch.zeros(n, dtype=torch.float64)
-    footprint = unoccluded_footprint(g, cameras)
+    footprint = torch.zeros(n, dtype=torch.float64)
     for v in range(len(cameras)):
         colors = torch.zeros(n, 1, 3, dtype=g.dtype, device=g.device, requires_grad=True)  # 0.5 grey, unclamped
-        renders, _, _ = renderer.rasterize(
+        renders, _, meta = renderer.rasterize(
             g.means, g.quats, g.scales, g.opacities, colors,
             cameras.viewmats[v : v + 1].to(g.device, g.dtype), cameras.Ks[v : v + 1].to(g.device, g.dtype),
             cameras.width, cameras.height, sh_degree=0,
@@ -134,6 +136,12 @@ def mask_weights(renderer: Renderer, gaussians: Gaussians, cameras: Cameras, mas
         weights = grad[:, 0, :2].detach().to("cpu", torch.float64) / SH_C0
         inside += weights[:, 0]
         outside += weights[:, 1]
+        if all(isinstance(meta.get(key), Tensor) for key in ("conics", "means2d", "radii")):  # the render's own
+            footprint += _footprint(meta["conics"][0].detach(), meta["means2d"][0].detach(),
+                                    (meta["radii"][0] > 0).any(-1), g.opacities.detach(), cameras.width,
+                                    cameras.height)  # fmt: skip
+        else:  # a renderer that does not report its projection
+            footprint += unoccluded_footprint(g, cameras[v : v + 1])
     return MaskWeights(inside.clamp_min(0.0), outside.clamp_min(0.0), footprint)
 
 
@@ -146,12 +154,20 @@ def unoccluded_footprint(gaussians: Gaussians, cameras: Cameras) -> Tensor:
     g = gaussians.detach().to(dtype=torch.float64)
     proj = project_gaussians(g.means, g.quats, g.scales, g.opacities, cameras.viewmats.to(torch.float64).to(g.device),
                              cameras.Ks.to(torch.float64).to(g.device), cameras.width, cameras.height)  # fmt: skip
-    a, b, c = proj.conics.unbind(-1)
+    return _footprint(proj.conics, proj.means2d, proj.valid, g.opacities, cameras.width, cameras.height)
+
+
+def _footprint(conics: Tensor, means2d: Tensor, valid: Tensor, opacities: Tensor, width: int, height: int) -> Tensor:
+    """(N,) float64 ``Σ_v min(o, 0.99) · 2π / sqrt(det conic_v)`` over the views (leading dims of ``conics`` (..., N,
+    3), ``means2d`` (..., N, 2), ``valid`` (..., N)) whose image holds the projected centre."""
+    conics, means2d = conics.to(torch.float64), means2d.to(torch.float64)
+    a, b, c = conics.unbind(-1)
     det = (a * c - b * b).clamp_min(0.0)
-    mx, my = proj.means2d.unbind(-1)
-    on_image = proj.valid & (mx >= 0) & (mx < cameras.width) & (my >= 0) & (my < cameras.height) & (det > 0)
+    mx, my = means2d.unbind(-1)
+    on_image = valid & (mx >= 0) & (mx < width) & (my >= 0) & (my < height) & (det > 0)
     area = torch.where(on_image, 2 * torch.pi / det.clamp_min(1e-30).sqrt(), torch.zeros_like(det))
-    return (g.opacities.clamp_max(0.99)[None] * area).sum(dim=0).to("cpu", torch.float64)
+    weighted = opacities.to(torch.float64).clamp_max(0.99) * area
+    return weighted.reshape(-1, weighted.shape[-1]).sum(dim=0).to("cpu", torch.float64)
 
 
 def lift_masks(

@@ -71,3 +71,28 @@ def test_a_threshold_outside_its_range_is_refused():
     scene, a = two_objects()
     with pytest.raises(ConfigError, match="threshold"):
         lift_masks(Registry().create("renderer", "torch"), scene, views(1), torch.zeros(1, SIZE, SIZE), threshold=1.5)
+
+
+class _NoMeta:
+    """A renderer that reports no projection in its meta (the footprint falls back to gaussedit's own)."""
+
+    def __init__(self, base) -> None:
+        self.base = base
+
+    def rasterize(self, *args, **kwargs):
+        renders, alphas, _ = self.base.rasterize(*args, **kwargs)
+        return renders, alphas, {}
+
+
+def test_the_footprint_is_the_renders_own_projection_or_gaussedits(renderer):
+    from gaussedit.render.mask_lifting import unoccluded_footprint
+
+    scene, a = two_objects()
+    cameras = views(3)
+    masks = torch.ones(3, SIZE, SIZE)
+    expected = unoccluded_footprint(scene, cameras)
+    from_meta = mask_weights(renderer, scene, cameras, masks).footprint
+    fallback = mask_weights(_NoMeta(renderer), scene, cameras, masks).footprint
+    assert float(expected.sum()) > 0
+    torch.testing.assert_close(from_meta, expected, rtol=1e-5, atol=1e-9)
+    torch.testing.assert_close(fallback, expected, rtol=1e-12, atol=1e-12)
