@@ -80,7 +80,10 @@ def test_the_server_view_renders_what_the_view_shows(tmp_path):
         camera = SimpleNamespace(position=(3.0, -3.0, 2.0), wxyz=_look_at_origin_wxyz((3.0, -3.0, 2.0)),
                                  fov=math.radians(50), image_width=200, image_height=120)  # fmt: skip
         editor._camera_moved(7, camera)
-        full = lambda: bool(sent) and sent[-1] is not None and sent[-1].shape == (120, 200, 3)  # noqa: E731
+        def full() -> bool:  # the full-size frame sent and its line written (the line follows the image)
+            shown = bool(sent) and sent[-1] is not None and sent[-1].shape == (120, 200, 3)
+            return shown and editor.server_view_text.value.startswith("200x120 ")
+
         assert wait_until(full, 60), editor.server_view_text.value  # (reduced while it may move,) then full size
         assert sent[-1].dtype == np.uint8 and all(image.shape[1] <= 200 for image in sent)
         assert (sent[-1] < 200).any(axis=2).mean() > 0.05  # the scene is in it, not only the white background
