@@ -6,8 +6,9 @@
 Loads the scene (default the shared plant, 113,648 Gaussians), places V orbit views around it, makes one mask per
 view (a disc over the middle third of the image), then times, in this one process and alternating: (a) one forward
 render of the V views (the renderer's plain RGB render, no gradient: the baseline), (b)
-``gaussedit.render.mask_lifting.mask_weights`` on them (per view a forward and a backward of constant colours, plus
-the projection for the unoccluded footprint). Prints the medians and minima and the ratio b/a; the issue's target
+``gaussedit.render.mask_lifting.mask_weights`` on them (per view the renderer's ``mask_weights`` capability: for
+``cpu`` one projection and one forward-only weights pass, no colours and no backward; a renderer without it, a
+forward and a backward of constant colours; plus the unoccluded footprint from that projection). Prints the medians and minima and the ratio b/a; the issue's target
 is at most 2. It prints; it never asserts anything about time.
 """
 

@@ -95,17 +95,21 @@ FROZEN_ROWS = "frozen_rows"
 PREFIX_RENDER = "prefix_render"
 """Renderer capability: the renderer has ``rasterize_with_prefix`` (see :class:`Renderer`)."""
 
-RENDERER_CAPABILITIES = (FROZEN_ROWS, PREFIX_RENDER)
+MASK_WEIGHTS = "mask_weights"
+"""Renderer capability: the renderer has ``mask_weights`` (see :class:`Renderer`)."""
+
+RENDERER_CAPABILITIES = (FROZEN_ROWS, PREFIX_RENDER, MASK_WEIGHTS)
 """The optional extras a renderer may declare in its ``capabilities`` attribute."""
 
 
 def renderer_capabilities(renderer: Any) -> frozenset[str]:
     """The known capabilities ``renderer`` declares (its ``capabilities`` attribute, a set of
-    :data:`RENDERER_CAPABILITIES`; none when absent). ``prefix_render`` counts only with a callable
-    ``rasterize_with_prefix``."""
+    :data:`RENDERER_CAPABILITIES`; none when absent). ``prefix_render`` and ``mask_weights`` count only with a
+    callable method of that name."""
     declared = frozenset(getattr(renderer, "capabilities", ()) or ()) & frozenset(RENDERER_CAPABILITIES)
-    if PREFIX_RENDER in declared and not callable(getattr(renderer, "rasterize_with_prefix", None)):
-        declared -= {PREFIX_RENDER}
+    for capability, method in ((PREFIX_RENDER, "rasterize_with_prefix"), (MASK_WEIGHTS, "mask_weights")):
+        if capability in declared and not callable(getattr(renderer, method, None)):
+            declared -= {capability}
     return declared
 
 
@@ -113,10 +117,10 @@ def renderer_capabilities(renderer: Any) -> frozenset[str]:
 class Renderer(Protocol):
     """A differentiable Gaussian rasterizer with gsplat 1.5's ``rasterization()`` arguments and conventions.
 
-    Two optional extras let a renderer save work in the edit loop (docs/renderers.md). A renderer declares the
-    ones it has in a ``capabilities`` attribute (a set of :data:`RENDERER_CAPABILITIES`; read by
-    :func:`renderer_capabilities`); a renderer without it keeps working unchanged, and every
-    :class:`~gaussedit.render.core.TileRasterizer` declares both:
+    Three optional extras let a renderer save work (docs/renderers.md). A renderer declares the ones it has in a
+    ``capabilities`` attribute (a set of :data:`RENDERER_CAPABILITIES`; read by :func:`renderer_capabilities`); a
+    renderer without it keeps working unchanged, and every :class:`~gaussedit.render.core.TileRasterizer`
+    declares all three:
 
     * ``frozen_rows: int = 0``, an extra keyword of :meth:`rasterize`: the first K of the N Gaussians need no
       gradients (the edit engine's untouched part, placed first on global steps). A renderer may skip their
@@ -128,6 +132,13 @@ class Renderer(Protocol):
       ``frozen_rows`` alone in their own mode and backgrounds, from one projection of those rows; each must
       equal what its own :meth:`rasterize` call gives. Declared by ``"prefix_render"``; without it the engine
       makes the two calls.
+    * ``mask_weights(means, quats, scales, opacities, viewmats, Ks, width, height, masks, *, near_plane=0.01,
+      far_plane=1e10, eps2d=0.3)`` with ``masks`` (C, H, W) float32 in [0, 1]: returns ``(weights, meta)``,
+      ``weights`` (C, N, 2) float64, each Gaussian's blending weight ``alpha T`` summed over a camera's pixels
+      times the mask and times one minus the mask (what :meth:`rasterize`'s colours are blended with), and
+      ``meta`` holding that projection's ``conics`` (C, N, 3), ``means2d`` (C, N, 2) and ``radii`` (C, N, 2).
+      No autograd. Declared by ``"mask_weights"``; without it mask lifting
+      (:mod:`gaussedit.render.mask_lifting`) gets the weights as a colour gradient of :meth:`rasterize`.
     """
 
     def rasterize(

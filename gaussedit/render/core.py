@@ -26,13 +26,13 @@ from __future__ import annotations
 
 import time
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import torch
 from torch import Tensor
 
-from gaussedit.protocols import FROZEN_ROWS, PREFIX_RENDER, RENDER_MODES
+from gaussedit.protocols import FROZEN_ROWS, MASK_WEIGHTS, PREFIX_RENDER, RENDER_MODES
 from gaussedit.render.budget import check_image_size
 from gaussedit.render.errors import RenderInputError
 from gaussedit.render.projection import Projection, project_gaussians
@@ -293,7 +293,7 @@ class TileRasterizer(ABC):
 
     Attributes:
         tile_size: tile edge in pixels.
-        capabilities: both optional renderer extras (:data:`~gaussedit.protocols.RENDERER_CAPABILITIES`).
+        capabilities: the three optional renderer extras (:data:`~gaussedit.protocols.RENDERER_CAPABILITIES`).
         rowwise_projection: whether :meth:`project` gives every Gaussian the same bits whatever the other rows
             are (a per-(camera, Gaussian) kernel such as ``cpu``'s fused one). Then the frozen prefix is projected
             in a no-grad call of its own (no backward work for it) and :meth:`rasterize_with_prefix` composites
@@ -305,7 +305,7 @@ class TileRasterizer(ABC):
 
     tile_size: int = 16
     rowwise_projection: bool | None = None
-    capabilities: frozenset[str] = frozenset({FROZEN_ROWS, PREFIX_RENDER})
+    capabilities: frozenset[str] = frozenset({FROZEN_ROWS, PREFIX_RENDER, MASK_WEIGHTS})
 
     def rasterize(
         self,
@@ -442,6 +442,65 @@ class TileRasterizer(ABC):
             prefix = finish_render(prefix_splats, *prefix_out, prefix_render_mode, blended=blended[1])
         prefix[2]["seconds"] = seconds
         return main, prefix
+
+    @torch.no_grad()
+    def mask_weights(
+        self,
+        means: Tensor,
+        quats: Tensor,
+        scales: Tensor,
+        opacities: Tensor,
+        viewmats: Tensor,
+        Ks: Tensor,
+        width: int,
+        height: int,
+        masks: Tensor,
+        *,
+        near_plane: float = 0.01,
+        far_plane: float = 1e10,
+        eps2d: float = 0.3,
+    ) -> tuple[Tensor, dict[str, Any]]:
+        """Each Gaussian's blending weight summed over each camera's pixels inside and outside a mask; see the
+        ``mask_weights`` extra of :class:`~gaussedit.protocols.Renderer`.
+
+        Args:
+            masks: (C, H, W) float values in [0, 1], one per camera (not checked for range here).
+
+        Returns:
+            weights: (C, N, 2) float64, ``(Σ_p w_ip m_p, Σ_p w_ip (1 - m_p))`` with ``w_ip = alpha_ip T_ip`` the
+                weight of Gaussian i at pixel p in :meth:`rasterize`'s compositing.
+            meta: the projection's ``conics`` (C, N, 3), ``means2d`` (C, N, 2) and ``radii`` (C, N, 2).
+        """
+        n = means.shape[0]
+        check_inputs(means, quats, scales, opacities, means.new_zeros(n, 2), viewmats, Ks, width, height, None,
+                     None, "RGB")  # fmt: skip
+        width, height = int(width), int(height)
+        masks = torch.as_tensor(masks)
+        if tuple(masks.shape) != (viewmats.shape[0], height, width):
+            raise RenderInputError(f"masks of shape {tuple(masks.shape)} for {viewmats.shape[0]} cameras of "
+                                   f"{width}x{height}; expected ({viewmats.shape[0]}, {height}, {width})")  # fmt: skip
+        proj = self.project(means, quats, scales, opacities, viewmats, Ks, width, height, eps2d=eps2d,
+                            near_plane=near_plane, far_plane=far_plane)  # fmt: skip
+        splats = make_splats(proj, means, opacities, means.new_zeros(n, 2), viewmats, width, height,
+                             tile_size=self.tile_size, sh_degree=None, backgrounds=None, render_mode="RGB")  # fmt: skip
+        weights = self.composite_mask_weights(splats, masks.to(torch.float32))
+        return weights, {"conics": proj.conics, "means2d": proj.means2d, "radii": proj.radii}
+
+    def composite_mask_weights(self, splats: Splats, masks: Tensor) -> Tensor:
+        """(C, N, 2) float64 per-Gaussian weights inside and outside ``masks`` (C, H, W) float32 (used by
+        :meth:`mask_weights`; ``splats`` carry no gradient).
+
+        The default is exact for any :meth:`composite`: with two colour channels of zeros, the colours' gradient
+        of ``Σ_p m_p C_p,0 + (1 - m_p) C_p,1`` is the two sums, one composite and its backward per call. A
+        renderer may override it with a pass that needs no backward (``cpu``).
+        """
+        colors = torch.zeros_like(splats.colors, requires_grad=True)
+        with torch.enable_grad():
+            rendered, _ = self.composite(replace(splats, colors=colors, backgrounds=None))
+            m = masks.to(rendered)
+            objective = (rendered[..., 0] * m).sum() + (rendered[..., 1] * (1.0 - m)).sum()
+            (grad,) = torch.autograd.grad(objective, colors)
+        return grad.to(torch.float64)
 
     def blends_backgrounds(self, splats: Splats) -> bool:
         """Whether :meth:`composite` (and :meth:`composite_with_prefix`) return these splats' colours already

@@ -22,11 +22,12 @@ the floor (default 0.1) such Gaussians are left out, while thin faces seen edge-
 what they could get) stay in.
 
 The footprint's projection is the render's own (its ``conics``, ``means2d`` and ``radii`` meta, as gsplat reports
-them; a renderer without them gets :func:`unoccluded_footprint`'s). The weights come from the renderer itself, so
-any differentiable renderer (``torch``, ``cpu``, ``gsplat``) gives
-them exactly: rendering constant colours (degree-0 SH, 0.5 everywhere, so no clamp is active) the colour's
-gradient of ``Σ_p m_p C_p,red + (1 - m_p) C_p,green`` is ``SH_C0 · (W_in, W_out)`` per Gaussian, one forward and
-one backward per view, no gradient kept for anything else.
+them; a renderer without them gets :func:`unoccluded_footprint`'s). The weights come from the renderer itself:
+a renderer with the ``mask_weights`` capability (:class:`~gaussedit.protocols.Renderer`) sums them itself (every
+tile rasterizer; ``cpu`` in one forward-only pass per view, no backward), and any other differentiable renderer
+(``gsplat``) gives them exactly through autograd: rendering constant colours (degree-0 SH, 0.5 everywhere, so no
+clamp is active) the colour's gradient of ``Σ_p m_p C_p,red + (1 - m_p) C_p,green`` is ``SH_C0 · (W_in, W_out)``
+per Gaussian, one forward and one backward per view, no gradient kept for anything else.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ from torch import Tensor
 
 from gaussedit.cameras.camera import Cameras
 from gaussedit.errors import ConfigError
-from gaussedit.protocols import Renderer
+from gaussedit.protocols import MASK_WEIGHTS, Renderer, renderer_capabilities
 from gaussedit.render.sh import SH_C0
 from gaussedit.scene.gaussians import Gaussians
 
@@ -114,26 +115,26 @@ def check_masks(masks: Tensor, cameras: Cameras) -> Tensor:
 def mask_weights(renderer: Renderer, gaussians: Gaussians, cameras: Cameras, masks: Tensor) -> MaskWeights:
     """Each Gaussian's weight inside and outside ``masks`` (C, H, W in [0, 1]), summed over the C views.
 
-    Renders one view at a time (memory stays that of one render and its backward); the scene's parameters get no
-    gradient.
+    A renderer with the ``mask_weights`` capability (every tile rasterizer; ``cpu`` in one forward-only pass)
+    gives them directly; any other renderer through a colour gradient of its ``rasterize`` (module docstring).
+    One view at a time: memory stays that of one render (and its backward); the scene gets no gradient.
     """
     masks = check_masks(masks, cameras)
     g = gaussians.detach()
     n = len(g)
+    direct = MASK_WEIGHTS in renderer_capabilities(renderer)
     inside = torch.zeros(n, dtype=torch.float64)
     outside = torch.zeros(n, dtype=torch.float64)
     footprint = torch.zeros(n, dtype=torch.float64)
     for v in range(len(cameras)):
-        colors = torch.zeros(n, 1, 3, dtype=g.dtype, device=g.device, requires_grad=True)  # 0.5 grey, unclamped
-        renders, _, meta = renderer.rasterize(
-            g.means, g.quats, g.scales, g.opacities, colors,
-            cameras.viewmats[v : v + 1].to(g.device, g.dtype), cameras.Ks[v : v + 1].to(g.device, g.dtype),
-            cameras.width, cameras.height, sh_degree=0,
-        )  # fmt: skip
-        m = masks[v].to(renders.device, renders.dtype)
-        objective = (renders[0, ..., 0] * m).sum() + (renders[0, ..., 1] * (1.0 - m)).sum()
-        (grad,) = torch.autograd.grad(objective, colors)
-        weights = grad[:, 0, :2].detach().to("cpu", torch.float64) / SH_C0
+        viewmat = cameras.viewmats[v : v + 1].to(g.device, g.dtype)
+        K = cameras.Ks[v : v + 1].to(g.device, g.dtype)
+        if direct:
+            weights, meta = renderer.mask_weights(g.means, g.quats, g.scales, g.opacities, viewmat, K,
+                                                  cameras.width, cameras.height, masks[v : v + 1].to(g.device))  # fmt: skip
+            weights = weights[0].to("cpu", torch.float64)
+        else:
+            weights, meta = _weights_by_gradient(renderer, g, viewmat, K, cameras.width, cameras.height, masks[v])
         inside += weights[:, 0]
         outside += weights[:, 1]
         if all(isinstance(meta.get(key), Tensor) for key in ("conics", "means2d", "radii")):  # the render's own
@@ -143,6 +144,20 @@ def mask_weights(renderer: Renderer, gaussians: Gaussians, cameras: Cameras, mas
         else:  # a renderer that does not report its projection
             footprint += unoccluded_footprint(g, cameras[v : v + 1])
     return MaskWeights(inside.clamp_min(0.0), outside.clamp_min(0.0), footprint)
+
+
+def _weights_by_gradient(renderer: Renderer, g: Gaussians, viewmat: Tensor, K: Tensor, width: int, height: int,
+                         mask: Tensor) -> tuple[Tensor, dict]:  # fmt: skip
+    """(N, 2) float64 weights inside and outside ``mask`` (H, W) of one view, and the render's meta, from the
+    colour gradient of one ``rasterize`` call (constant 0.5 grey, degree-0 SH, so no clamp is active)."""
+    colors = torch.zeros(len(g), 1, 3, dtype=g.dtype, device=g.device, requires_grad=True)
+    with torch.enable_grad():
+        renders, _, meta = renderer.rasterize(g.means, g.quats, g.scales, g.opacities, colors, viewmat, K, width,
+                                              height, sh_degree=0)  # fmt: skip
+        m = mask.to(renders.device, renders.dtype)
+        objective = (renders[0, ..., 0] * m).sum() + (renders[0, ..., 1] * (1.0 - m)).sum()
+        (grad,) = torch.autograd.grad(objective, colors)
+    return grad[:, 0, :2].detach().to("cpu", torch.float64) / SH_C0, meta
 
 
 @torch.no_grad()

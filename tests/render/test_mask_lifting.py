@@ -73,6 +73,45 @@ def test_a_threshold_outside_its_range_is_refused():
         lift_masks(Registry().create("renderer", "torch"), scene, views(1), torch.zeros(1, SIZE, SIZE), threshold=1.5)
 
 
+class _RasterizeOnly:
+    """A renderer with ``rasterize`` alone (no ``mask_weights`` capability): the weights come by autograd."""
+
+    def __init__(self, base) -> None:
+        self.base = base
+
+    def rasterize(self, *args, **kwargs):
+        return self.base.rasterize(*args, **kwargs)
+
+
+def test_the_renderers_own_weights_equal_the_colour_gradients(renderer):
+    """The ``mask_weights`` capability (cpu: a forward-only kernel; torch: the composite's gradient) gives what
+    the autograd path through ``rasterize`` gives, on masks with soft values."""
+    from gaussedit.protocols import MASK_WEIGHTS, renderer_capabilities
+
+    assert MASK_WEIGHTS in renderer_capabilities(renderer)
+    assert MASK_WEIGHTS not in renderer_capabilities(_RasterizeOnly(renderer))
+    scene, a = two_objects()
+    cameras = views(3)
+    masks = object_masks(renderer, scene, a, cameras)
+    masks = 0.8 * masks + 0.1 * torch.rand(masks.shape, generator=torch.Generator().manual_seed(0))
+    direct, by_gradient = mask_weights(renderer, scene, cameras, masks), mask_weights(_RasterizeOnly(renderer), scene,
+                                                                                    cameras, masks)  # fmt: skip
+    assert float(direct.inside.sum()) > 10 and float(direct.outside.sum()) > 10
+    torch.testing.assert_close(direct.inside, by_gradient.inside, rtol=1e-4, atol=1e-6)
+    torch.testing.assert_close(direct.outside, by_gradient.outside, rtol=1e-4, atol=1e-6)
+    torch.testing.assert_close(direct.footprint, by_gradient.footprint, rtol=1e-6, atol=1e-9)
+
+
+def test_the_mask_weights_method_checks_the_masks_shape(renderer):
+    from gaussedit.render.errors import RenderInputError
+
+    scene, _ = two_objects()
+    cameras = views(2)
+    with pytest.raises(RenderInputError, match=r"expected \(2, 96, 96\)"):
+        renderer.mask_weights(scene.means, scene.quats, scene.scales, scene.opacities, cameras.viewmats, cameras.Ks,
+                              SIZE, SIZE, torch.ones(1, SIZE, SIZE))  # fmt: skip
+
+
 class _NoMeta:
     """A renderer that reports no projection in its meta (the footprint falls back to gaussedit's own)."""
 

@@ -94,10 +94,11 @@ def rasterize_fwd_prefix(
 
 
 @njit(cache=True, inline="always")
-def _fwd_update(st, q, bits, power, alpha, fi, c0, c1, c2, colors, g, rgb, track_last):
-    """One row of one Gaussian composited into a tile state (fields FW_T, FW_LAST, FW_ACC); returns the row's
-    pixels still compositing."""
-    t_now = simd.load(st, FW_T + q)
+def transmit_row(st, q, bits, power, alpha):
+    """One row of one Gaussian through the transmittance row ``st[q : q + 16]`` (gsplat's skip and stop rules):
+    returns its blending weights ``alpha T`` (0 where skipped or stopped), the lanes it was used on, and the
+    row's pixels still compositing (``bits``, one bit per lane)."""
+    t_now = simd.load(st, q)
     keep = ONE - alpha
     t_next = t_now * keep
     ok = simd_lanes.bits_mask(bits) & (power >= ZERO) & (alpha >= ALPHA_MIN)
@@ -105,9 +106,17 @@ def _fwd_update(st, q, bits, power, alpha, fi, c0, c1, c2, colors, g, rgb, track
     w = simd.where(use, alpha * t_now, ZERO)
     # T <- t_next where used, written as exact arithmetic (t_now * 1 is t_now) and a full-row store: a select of
     # the loaded row would become a masked store, and the next Gaussian's load of the row could not be
-    # forwarded from it (a stall per row). LAST is only read at the end: a masked store.
-    simd.store(st, FW_T + q, t_now * simd.where(use, keep, ONE))
-    if track_last:
+    # forwarded from it (a stall per row).
+    simd.store(st, q, t_now * simd.where(use, keep, ONE))
+    return w, use, bits & simd_lanes.mask_bits(use | ~ok)  # a pixel stops at the Gaussian taking T to <= 1e-4
+
+
+@njit(cache=True, inline="always")
+def _fwd_update(st, q, bits, power, alpha, fi, c0, c1, c2, colors, g, rgb, track_last):
+    """One row of one Gaussian composited into a tile state (fields FW_T, FW_LAST, FW_ACC); returns the row's
+    pixels still compositing."""
+    w, use, bits = transmit_row(st, FW_T + q, bits, power, alpha)
+    if track_last:  # LAST is only read at the end: a masked store
         simd.store_where(st, FW_LAST + q, use, fi)
     if rgb:
         simd.store(st, FW_ACC + q, simd.fma(w, c0, simd.load(st, FW_ACC + q)))
@@ -117,7 +126,7 @@ def _fwd_update(st, q, bits, power, alpha, fi, c0, c1, c2, colors, g, rgb, track
         for k in range(colors.shape[1]):
             acc = FW_ACC + k * LANES + q
             simd.store(st, acc, simd.fma(w, colors[g, k], simd.load(st, acc)))
-    return bits & simd_lanes.mask_bits(use | ~ok)  # a pixel stops at the Gaussian that would take T to <= 1e-4
+    return bits
 
 
 @njit(cache=True, inline="always")

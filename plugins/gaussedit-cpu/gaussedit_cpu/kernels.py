@@ -1,7 +1,8 @@
-"""Numba kernels of the ``cpu`` renderer: tile binning, forward compositing, backward compositing, reduction.
+"""Numba kernels of the ``cpu`` renderer: tile binning, forward compositing, backward compositing, reduction,
+mask weights.
 
-They live in :mod:`gaussedit_cpu.binning`, :mod:`gaussedit_cpu.forward` and :mod:`gaussedit_cpu.backward` (the
-reduction with the backward), over the shared constants and per-pixel arithmetic of
+They live in :mod:`gaussedit_cpu.binning`, :mod:`gaussedit_cpu.forward`, :mod:`gaussedit_cpu.backward` (the
+reduction with the backward) and :mod:`gaussedit_cpu.weights` (the forward's weights summed over pixel masks), over the shared constants and per-pixel arithmetic of
 :mod:`gaussedit_cpu.tile_math`; this module gathers their names (``kernels.rasterize_fwd``, ...) and says how they
 fit together.
 
@@ -83,6 +84,14 @@ from gaussedit_cpu.forward import (  # noqa: F401 (the kernels' public names, in
     FW_T,
     rasterize_fwd,
     rasterize_fwd_prefix,
+)
+from gaussedit_cpu.weights import (  # noqa: F401 (the kernels' public names, in one place)
+    MW_FIELDS,
+    MW_IN,
+    MW_OUT,
+    MW_T,
+    mask_weight_slots,
+    reduce_weight_slots,
 )
 from gaussedit_cpu.tile_math import (  # noqa: F401 (the kernels' public names, in one place)
     ALPHA_MAX,

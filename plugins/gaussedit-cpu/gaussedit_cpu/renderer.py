@@ -224,7 +224,27 @@ class CpuRenderer(TileRasterizer):
         main, prefix_out = self._composite(splats, prefix_colors, _background_array(self, prefix))
         return main, prefix_out
 
-    def _composite(self, splats: Splats, prefix_colors: Tensor | None, prefix_backgrounds: np.ndarray | None = None):
+    def composite_mask_weights(self, splats: Splats, masks: Tensor) -> Tensor:
+        """(C, N, 2) float64 weights inside and outside ``masks`` from one forward-only pass per tile
+        (:func:`gaussedit_cpu.kernels.mask_weight_slots`: the compositing's own weights, no colours, no backward)."""
+        bins = self._bin(splats)
+        proj = splats.projection
+        c, n = splats.opacities.shape
+        slots = np.empty((bins.flat_ids.shape[0], 2), dtype=np.float32)
+        weights = np.empty((c * n, 2), dtype=np.float64)
+        with numba_threads(*self._threads):
+            kernels.mask_weight_slots(
+                bins.offsets, bins.flat_ids, _np(proj.means2d).reshape(c * n, 2), _np(proj.conics).reshape(c * n, 3),
+                _np(splats.opacities).reshape(c * n), bins.rows, splats.width, splats.height, splats.tiles_x,
+                _np(masks), bins.slot_of, slots,
+            )  # fmt: skip
+        with numba_threads(self._threads[0], GAUSSIAN_CHUNK):
+            kernels.reduce_weight_slots(bins.isect_start, slots, weights)
+        return torch.from_numpy(weights).reshape(c, n, 2)
+
+    def _bin(self, splats: Splats) -> kernels.TileBins:
+        """The tile lists of ``splats`` (:func:`gaussedit_cpu.kernels.bin_tiles`), checked against the kernels'
+        int32 indexing."""
         proj = splats.projection
         _check_cpu(proj.means2d)
         c, n = splats.opacities.shape
@@ -245,6 +265,11 @@ class CpuRenderer(TileRasterizer):
                 f"more tile intersections than the cpu renderer indexes exactly (at most {kernels.MAX_TILE_LIST} per "
                 f"tile, {MAX_PAIRS} in all); render fewer cameras per call or use the 'torch' renderer"
             )
+        return bins
+
+    def _composite(self, splats: Splats, prefix_colors: Tensor | None, prefix_backgrounds: np.ndarray | None = None):
+        bins = self._bin(splats)
+        proj = splats.projection
         grid = (splats.width, splats.height, splats.tile_size, splats.tiles_x, splats.tiles_y)
         outs = RasterizeToPixels.apply(
             proj.means2d, proj.conics, splats.colors, splats.opacities, bins, grid, self._threads,
