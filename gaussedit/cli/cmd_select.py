@@ -152,15 +152,9 @@ def _prompt(args: argparse.Namespace):
 
 
 def _segmenter(args: argparse.Namespace, registry):
-    from gaussedit.config.pipeline import parse_override
+    from gaussedit.select.segmenters import build_segmenter
 
-    params: dict = {}
-    for item in args.segmenter_params:
-        if "=" not in item or not item.partition("=")[0].strip():
-            raise GaussEditError(f"--segmenter-param {item!r}: expected KEY=VALUE, e.g. colour_tolerance=20")
-        keys, value = parse_override(item)
-        params[".".join(keys)] = value
-    return registry.create("segmenter", args.segmenter, params, where="--segmenter-param")
+    return build_segmenter(registry, args.segmenter, args.segmenter_params)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -46,6 +46,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--view", choices=["splats", "rendered"], default="splats",
                    help="the 3D view: splats drawn by the browser (default), or rendered on the server and sent as "
                    "images, for a browser without a fast GPU (switchable on the page)")  # fmt: skip
+    p.add_argument("--segmenter", default="region-grow", metavar="NAME",
+                   help="what a click on the view segments with (default region-grow; e.g. sam-onnx)")
+    p.add_argument("--segmenter-param", dest="segmenter_params", action="append", default=[], metavar="KEY=VALUE",
+                   help="a segmenter parameter, TOML value (repeatable), e.g. path=\"sam\"")
     p.add_argument(
         "--set", dest="overrides", action="append", default=[], metavar="KEY.PATH=VALUE",
         help="a pipeline override passed to every run (repeatable), e.g. --set edit.resolution=[32,32]",
@@ -65,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
         scene=Path(args.scene) if args.scene else None, workspace=Path(args.workspace),
         allow=tuple(Path(a) for a in args.allow), host=args.host, port=args.port, up=args.up, roi=args.roi,
         pipeline=args.config, prompt=args.prompt, iterations=args.iterations, preview_every=args.preview_every,
-        seed=args.seed, overrides=tuple(args.overrides), view=args.view,
+        seed=args.seed, overrides=tuple(args.overrides), view=args.view, segmenter=args.segmenter,
+        segmenter_params=tuple(args.segmenter_params),
     )  # fmt: skip
     return serve(config)

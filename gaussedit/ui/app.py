@@ -23,6 +23,7 @@ import numpy as np
 
 from gaussedit.errors import GaussEditError
 from gaussedit.ui.fields import FieldRefused, NumberField, format_number
+from gaussedit.ui.selection_panel import SelectionPanel
 from gaussedit.ui.server_view import VIEW_MODES, BrowserCamera, ServerRenderer, server_renderer
 from gaussedit.ui.roi_model import ROI_SHAPES, RoiModel, euler_deg_to_wxyz, wireframe_segments, wxyz_to_euler_deg
 from gaussedit.ui.splats import SplatArrays, splat_arrays
@@ -135,6 +136,12 @@ class Editor:
         self._scene_generation += 1
         self._render_wake.set()
 
+    def redraw_input(self) -> None:
+        """The selection changed: draw the input scene again with it highlighted (a run's preview, once shown,
+        stays as it is)."""
+        if self.session.result is self.session.scene:
+            self._show_splats(splat_arrays(self.session.shown_scene))
+
     def _scene_visible(self) -> bool:
         toggle = getattr(self, "show_scene", None)  # not there yet while the scene is first shown
         return True if toggle is None else bool(toggle.value)
@@ -201,7 +208,7 @@ class Editor:
                 drawn[1] >= renderer.scale.maximum or not still
             ):
                 continue  # up to date, or a reduced frame of a camera that may move on (the loop comes back)
-            image = renderer.frame(self.session.result, camera, moving=not still, camera_time=arrived)
+            image = renderer.frame(self.session.shown_scene, camera, moving=not still, camera_time=arrived)
             client.scene.set_background_image(image, format="jpeg", jpeg_quality=85)
             self._drawn[client_id] = (camera, renderer.stats.scale, generation)
             self.server_view_text.value = renderer.stats.text()
@@ -271,6 +278,7 @@ class Editor:
         for field in (*self.center, *self.size, *self.angles, self.radius):
             field.on_update(self._on_roi_fields)
         self._show_shape_fields(s.roi.shape)
+        self.selection_panel = SelectionPanel(self)
 
         with gui.add_folder("Edit"):
             self.prompt = gui.add_text("Prompt", cfg.prompt)
@@ -435,7 +443,7 @@ class Editor:
         return EditForm(
             prompt=str(self.prompt.value), pipeline=str(self.pipeline.value), iterations=int(self._read(self.iterations)),
             preview_every=int(self._read(self.preview_every)), category=str(self.category.value),
-            concept=str(self.concept.value),
+            concept=str(self.concept.value), region=self.selection_panel.region,
         )  # fmt: skip
 
     def _run(self) -> str:

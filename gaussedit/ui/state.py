@@ -24,6 +24,7 @@ from gaussedit.scene.gaussians import Gaussians
 from gaussedit.ui import DEFAULT_UP
 from gaussedit.ui.paths import AllowedRoots
 from gaussedit.ui.roi_model import RoiModel
+from gaussedit.ui.selecting import SelectionTool
 from gaussedit.ui.splats import SplatArrays, splat_arrays
 from gaussedit.ui.worker import EditJob, EditRun, Progress, next_run_dir
 
@@ -31,6 +32,9 @@ logger = logging.getLogger(__name__)
 
 NO_CONCEPT = "(none)"
 """The concept choice that means no concept file."""
+
+REGION_ROI, REGION_SELECTION = "ROI", "selection"
+"""What a run edits: the ROI box or sphere, or the clicked selection."""
 
 
 @dataclass(frozen=True)
@@ -48,6 +52,8 @@ class UiConfig:
         pipeline, prompt, category, iterations, preview_every, seed: the starting values of the edit form.
         overrides: ``--set KEY=VALUE`` items passed to every run.
         view: the starting 3D view, ``"splats"`` (drawn by the browser) or ``"rendered"`` (on the server).
+        segmenter, segmenter_params: what a click on the view segments with (``--segmenter``, ``--segmenter-param
+            KEY=VALUE``; :mod:`gaussedit.ui.selecting`).
     """
 
     scene: Path | None = None
@@ -65,6 +71,8 @@ class UiConfig:
     seed: int | None = None
     overrides: tuple[str, ...] = ()
     view: str = "splats"
+    segmenter: str = "region-grow"
+    segmenter_params: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -78,6 +86,8 @@ class EditForm:
         preview_every: preview (checkpoint) period.
         category: ``prompt.category``.
         concept: name of a concept file in an opened folder, or :data:`NO_CONCEPT` / empty.
+        region: what the run edits: :data:`REGION_ROI` (the box or sphere) or :data:`REGION_SELECTION` (the
+            clicked selection, saved and given as ``--roi select:FILE``).
     """
 
     prompt: str
@@ -86,6 +96,7 @@ class EditForm:
     preview_every: int
     category: str = ""
     concept: str = ""
+    region: str = "ROI"
 
 
 @dataclass(frozen=True)
@@ -145,6 +156,7 @@ class UiSession:
     workspace: Path
     roi: RoiModel
     builtins: list[str]
+    selecting: SelectionTool = field(repr=False, default=None)  # type: ignore[assignment]
     _means: torch.Tensor = field(repr=False, default=None)  # type: ignore[assignment]
     _lock: threading.RLock = field(default_factory=threading.RLock, repr=False)
     _view: _RunView | None = field(default=None, repr=False)
@@ -175,7 +187,8 @@ class UiSession:
             demo = cube_on_ground()
             scene_path = workspace / "demo-scene.ply"
             save_scene(demo.gaussians, scene_path)  # atomic; the same bytes every time
-            scene, demo_roi = demo.gaussians, demo.roi_spec
+            # read back: a run reads the file, so a selection of these rows has the file's fingerprint
+            scene, demo_roi = load_scene(scene_path), demo.roi_spec
         else:
             scene_path = Path(config.scene).expanduser()
             scene = load_scene(scene_path)
@@ -204,6 +217,7 @@ class UiSession:
         session = cls(config, scene, scene_path.resolve(), allowed, workspace.resolve(), roi,
                       builtin_pipelines())  # fmt: skip
         session._means = scene.means.detach().to(torch.float64).cpu()
+        session.selecting = _selection_tool(config, scene)
         return session
 
     # ------------------------------------------------------------------ names
@@ -248,17 +262,77 @@ class UiSession:
         spec = roi.spec()
         return RoiInfo(spec, roi.count_inside(self._means), len(self.scene))
 
-    # ------------------------------------------------------------------ runs
-    def job(self, form: EditForm) -> EditJob:
-        """The edit job of the form and the current ROI (names resolved inside the opened folders).
+    # ------------------------------------------------------------------ selection
+    def _selection_file(self) -> Path:
+        """The current selection saved in ``WORKSPACE/selections/`` under a name from its contents (the same
+        selection, the same file); what a run on the selection gets as ``--roi select:FILE``.
 
         Raises:
-            GaussEditError: an empty prompt, no Gaussian inside the ROI, an unknown pipeline, a name outside.
+            GaussEditError: nothing is selected.
+        """
+        import hashlib
+
+        from gaussedit.io.selection_file import save_selection
+
+        selection = self.selecting.selection()
+        digest = hashlib.sha256(selection.mask.numpy().tobytes()).hexdigest()[:12]
+        path = self.workspace / "selections" / f"selection-{digest}.safetensors"
+        if not path.is_file():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            save_selection(selection, path)
+        return path
+
+    def save_selection(self, name: str, *, overwrite: bool = False) -> str:
+        """Write the current selection as ``name`` (a ``.safetensors`` file inside an opened folder); the name
+        written and the count.
+
+        Raises:
+            GaussEditError: nothing selected, a name outside the opened folders, an existing file without
+                ``overwrite``.
+        """
+        from gaussedit.io.selection_file import save_selection
+
+        text = name.strip()
+        if text and not Path(text.replace("\\", "/")).suffix:
+            text = f"{text}.safetensors"
+        if not text.lower().endswith(".safetensors"):
+            raise GaussEditError(f"{text!r}: a selection file is .safetensors; name it NAME.safetensors")
+        path = self.roots.resolve(text, must_exist=False, for_write=True)
+        if path.exists() and not overwrite:
+            raise GaussEditError(f"{text!r} exists; tick Overwrite or choose another name")
+        selection = self.selecting.selection()
+        save_selection(selection, path)
+        return f"saved {self.roots.name_of(path)} ({selection.count} of {selection.total} Gaussians)"
+
+    @property
+    def shown_scene(self) -> Gaussians:
+        """What the 3D view draws: :attr:`result`, with the selection highlighted while it is the input scene."""
+        with self._lock:
+            if self._result is not None or self.selecting.mask is None:
+                return self.result
+            from gaussedit.scene.gaussians import rgb_to_sh_dc, sh_dc_to_rgb
+
+            rgb = self.selecting.highlight(sh_dc_to_rgb(self.scene.sh_dc).clamp(0, 1))
+            return replace(self.scene, sh_dc=rgb_to_sh_dc(rgb).to(self.scene.sh_dc.dtype))
+
+    # ------------------------------------------------------------------ runs
+    def job(self, form: EditForm) -> EditJob:
+        """The edit job of the form and the current ROI or selection (names resolved inside the opened folders).
+
+        Raises:
+            GaussEditError: an empty prompt, no Gaussian inside the ROI, nothing selected, an unknown pipeline, a
+                name outside.
         """
         with self._lock:
-            info = self._info(self.roi)
-            if info.inside == 0:
-                raise GaussEditError(f"the ROI {info.spec} holds none of the scene's Gaussians; move or enlarge it")
+            if form.region == REGION_SELECTION:
+                spec = f"select:{os.fspath(self._selection_file())}"
+            elif form.region == REGION_ROI:
+                info = self._info(self.roi)
+                if info.inside == 0:
+                    raise GaussEditError(f"the ROI {info.spec} holds none of the scene's Gaussians; move or enlarge it")
+                spec = info.spec
+            else:
+                raise GaussEditError(f"edit region {form.region!r}: choose {REGION_ROI!r} or {REGION_SELECTION!r}")
             pipeline = form.pipeline.strip()
             if pipeline not in self.builtins:
                 path = self.roots.resolve(pipeline)
@@ -269,7 +343,7 @@ class UiSession:
             if form.concept.strip() and form.concept != NO_CONCEPT:
                 concept = self.roots.resolve(form.concept.strip())
             return EditJob(
-                scene=self.scene_path, pipeline=pipeline, roi=info.spec, prompt=form.prompt.strip(),
+                scene=self.scene_path, pipeline=pipeline, roi=spec, prompt=form.prompt.strip(),
                 iterations=int(form.iterations), preview_every=int(form.preview_every), category=form.category,
                 concept=concept, seed=self.config.seed, overrides=tuple(self.config.overrides), up=self.config.up,
             )  # fmt: skip
@@ -447,3 +521,15 @@ class UiSession:
             run.kill()
         else:
             logger.info("run %s stopped; continue it with: gaussedit edit --resume %s", run.run_dir, run.run_dir)
+
+
+def _selection_tool(config: UiConfig, scene: Gaussians) -> SelectionTool:
+    """The click-selection tool of a session: the fastest CPU renderer and the configured segmenter (a bad
+    ``--segmenter`` or parameter fails here, before the server starts)."""
+    from gaussedit.registry import Registry
+    from gaussedit.select.segmenters import build_segmenter
+
+    registry = Registry()
+    renderer = registry.create("renderer", "cpu" if "cpu" in registry.names("renderer") else "torch", {})
+    segmenter = build_segmenter(registry, config.segmenter, config.segmenter_params)
+    return SelectionTool(scene, renderer, segmenter, up_axis=config.up)

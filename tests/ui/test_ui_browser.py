@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import json
 import os
 import re
 import select
@@ -490,3 +491,107 @@ def test_the_server_rendered_view_follows_the_camera_on_a_large_scene(browser_to
         print(f"server view on plant.splat: the drag took {released - start:.1f} s in software WebGL, "
               f"{_frame_number(full) - first} frames came meanwhile; the full-size frame of where it stopped was "
               f"read {full_s:.2f} s after the release: {full}")
+
+
+def _blue_pixels(image: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the demo cube's blue (and nothing grey, white or the ROI's yellow)."""
+    rgb = image.astype(np.int16)
+    return (rgb[..., 2] - rgb[..., 0] > 80) & (rgb[..., 2] - rgb[..., 1] > 40)
+
+
+def _cube_on_screen(shot: np.ndarray) -> tuple[float, float]:
+    """(x, y) screenshot pixel at the middle of the largest blue blob left of the control panel (the cube; not the
+    panel's blue buttons, nor the gizmo's thin blue ring and arrow)."""
+    from scipy import ndimage
+
+    blue = _blue_pixels(shot)
+    blue[:, int(0.68 * shot.shape[1]) :] = False
+    labels, n = ndimage.label(ndimage.binary_opening(blue, iterations=3))
+    assert n > 0, "no blue blob on the screen"
+    largest = 1 + int(np.argmax(ndimage.sum(blue, labels, index=range(1, n + 1))))
+    ys, xs = np.nonzero(labels == largest)
+    return float(np.median(xs)), float(np.median(ys))
+
+
+def _orange_pixels(image: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the selection's highlight (the cube's blue mixed towards orange)."""
+    rgb = image.astype(np.int16)
+    return (rgb[..., 0] - rgb[..., 2] > 40) & (rgb[..., 0] > 110) & (rgb[..., 1] - rgb[..., 2] > 5)
+
+
+def test_clicking_on_the_scene_selects_highlights_undoes_saves_and_runs(browser_tools, tmp_path):
+    """Selection by clicking (issue 25): tick Click selects, click on the demo's cube: the Selected count names
+    the cube's Gaussians and the view shows them highlighted; Undo takes it back; a second click, Save selection,
+    and Run on the selection finish."""
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    from gaussedit.scene.selection import Selection
+
+    for old in ARTIFACTS.glob("select-*.png"):
+        old.unlink()
+    with _Deadline(DEADLINE_S), open_editor(browser_tools, tmp_path) as page:
+        driver = page.driver
+        page.until_value("Inside", lambda v: re.fullmatch(r"\d+ of 4036 Gaussians", v), "showed a count")
+        page.type_into("Center X", "2.5")  # the ROI's gizmo away from the cube, so a click lands on the cube
+        page.until_value("ROI spec", lambda v: v.startswith("box:1.95"), "followed the new centre")
+        page.wait.until(lambda _: _blue_pixels(driver_screenshot(driver)).sum() > 200, "the cube was never drawn")
+        shot = driver_screenshot(driver, ARTIFACTS / "select-0-scene.png")
+        x, y = _cube_on_screen(shot)
+        canvas = driver.find_element(By.TAG_NAME, "canvas")
+        left, top, width, height = driver.execute_script(
+            "const r = arguments[0].getBoundingClientRect(); return [r.left, r.top, r.width, r.height];", canvas)
+        scale = shot.shape[1] / driver.execute_script("return window.innerWidth;")  # device pixels per CSS pixel
+        offset = (int(x / scale - left - width / 2), int(y / scale - top - height / 2))  # from the canvas centre
+
+        def click_cube() -> None:
+            ActionChains(driver).move_to_element_with_offset(canvas, *offset).pause(0.2).click().perform()
+
+        baseline = page.viewport()  # the ROI's yellow outline is orange enough: count what turns orange
+        cube_pixels = int(_blue_pixels(baseline).sum())
+
+        def turned_orange() -> int:
+            return int((_orange_pixels(page.viewport()) & ~_orange_pixels(baseline)).sum())
+
+        page.field("Click selects").click()
+        time.sleep(1.0)  # the page registers the click callback
+        assert page.value("Selected").startswith("none")
+        click_cube()
+        selected = page.until_value("Selected", lambda v: re.match(r"\d+ of 4036 Gaussians \(1 step", v),
+                                    "counted the clicked cube")  # fmt: skip
+        count = int(selected.split()[0])
+        assert 1000 <= count <= 1700, selected  # the demo's cube: 1536 Gaussians
+        page.wait.until(lambda _: turned_orange() > 0.5 * cube_pixels,
+                        "the selection was never highlighted")  # fmt: skip
+        highlighted = page.viewport("select-1-clicked")
+        print(f"selected {selected}; {int((_orange_pixels(highlighted) & ~_orange_pixels(baseline)).sum())} "
+              f"pixels turned orange, {cube_pixels} blue before")
+        page.click("Undo")
+        page.until_value("Selected", lambda v: v.startswith("none"), "went back to none after Undo")
+        page.wait.until(lambda _: turned_orange() < 50, "the highlight stayed")
+        click_cube()
+        page.until_value("Selected", lambda v: v.startswith(f"{count} of 4036"), "counted the cube again")
+        page.click("Save selection")
+        page.shown(f"saved workspace/selection.safetensors ({count} of 4036 Gaussians)")
+        assert (tmp_path / "ws" / "selection.safetensors").is_file()
+        page.field("Run edits the selection").click()
+        page.click("Run")
+        WebDriverWait(driver, RUN_WAIT_S, poll_frequency=0.2).until(
+            lambda _: page.value("Preview").startswith("final"),
+            f"the run on the selection never finished; status {page.value('Status')!r}",
+        )
+        driver_screenshot(driver, ARTIFACTS / "select-2-run.png")
+        report = json.loads((tmp_path / "ws" / "runs" / "run-0001" / "report.json").read_text())
+        roi = report["roi"]
+        assert roi.startswith("select:") and Selection.load(roi.removeprefix("select:")).count == count, roi
+
+
+def driver_screenshot(driver, path: Path | None = None) -> np.ndarray:
+    """The whole page as (H, W, 3) uint8 (saved to ``path`` when given)."""
+    from PIL import Image
+
+    png = driver.get_screenshot_as_png()
+    if path is not None:
+        path.write_bytes(png)
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
