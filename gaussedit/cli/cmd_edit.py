@@ -43,7 +43,8 @@ def _register_edit(sub: argparse._SubParsersAction) -> None:
     p.add_argument("scene", nargs="?", help="input scene (.ply, .compressed.ply, .splat, .spz, .sog) or 3DGS "
                    "training-output folder (its newest point_cloud/iteration_N); optional with --resume")
     p.add_argument("--config", "-c", metavar="PIPELINE", help="pipeline TOML file or built-in pipeline name")
-    p.add_argument("--roi", metavar="SPEC", help="region to edit (overrides the pipeline's roi)")
+    p.add_argument("--roi", metavar="SPEC", help="region to edit (overrides the pipeline's roi): box:..., "
+                   "sphere:..., obb:... or select:FILE (gaussedit select)")
     p.add_argument("--prompt", "-p", metavar="TEXT", help='object description, e.g. "a red sphere" (prompt.object)')
     p.add_argument("--seed", type=int, help="random seed (overrides the pipeline's seed)")
     p.add_argument("--iterations", "-n", type=int, help="optimisation steps (overrides edit.iterations)")

@@ -42,7 +42,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--encoders", metavar="PIPELINE", help="encoders TOML with [clip] and [dino] sections, or a "
                    "built-in name (default: mock-encoders, i.e. mock-clip and mock-dino)")  # fmt: skip
     p.add_argument("--roi", metavar="SPEC", help="centre the views on this region: box:XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX, "
-                   "sphere:CX,CY,CZ,R or obb:CX,CY,CZ,HX,HY,HZ,QW,QX,QY,QZ")  # fmt: skip
+                   "sphere:CX,CY,CZ,R, obb:CX,CY,CZ,HX,HY,HZ,QW,QX,QY,QZ or select:FILE (a gaussedit select file of ORIGINAL)")  # fmt: skip
     p.add_argument("--elevation", type=finite_float, default=20.0, help="camera elevation in degrees (default 20)")
     p.add_argument("--fov", type=finite_float, default=50.0, help="horizontal field of view in degrees (default 50)")
     p.add_argument("--up", default="auto", choices=UP_CHOICES,

@@ -33,8 +33,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--roi",
         required=True,
-        help="region whose Gaussians are meshed: box:XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX, sphere:CX,CY,CZ,R or "
-        "obb:CX,CY,CZ,HX,HY,HZ,QW,QX,QY,QZ",
+        help="region whose Gaussians are meshed: box:XMIN,YMIN,ZMIN,XMAX,YMAX,ZMAX, sphere:CX,CY,CZ,R, "
+        "obb:CX,CY,CZ,HX,HY,HZ,QW,QX,QY,QZ or select:FILE (a gaussedit select file of this scene)",
     )
     p.add_argument("--resolution", type=int, default=128, help="grid points along the longest side (default 128)")
     p.add_argument("--faces", type=int, help="decimate to at most about this many faces (default: no decimation)")

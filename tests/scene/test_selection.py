@@ -194,3 +194,22 @@ def test_a_batch_job_takes_a_selection_beside_its_jobs_file(scene_file, tmp_path
     assert main(["batch", str(jobs), "--out", str(tmp_path / "runs2"), "--dry-run"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "cube" in err[0] and "was made on a scene of" in err[0], err
+
+
+def test_export_mesh_and_eval_take_a_selection_as_their_roi(scene_file, tmp_path, capsys):
+    """``--roi select:FILE`` in ``export-mesh`` (the selected Gaussians are meshed) and ``eval`` (the orbit is
+    centred on the selection), as with a box."""
+    sel = tmp_path / "cube.safetensors"
+    assert main(["select", str(scene_file), "--roi", CUBE, "--out", str(sel), "--preview", "none"]) == 0
+    by_box, by_selection = tmp_path / "box.ply", tmp_path / "selection.ply"
+    assert main(["export-mesh", str(scene_file), str(by_box), "--roi", CUBE, "--resolution", "24"]) == 0
+    assert main(["export-mesh", str(scene_file), str(by_selection), "--roi", f"select:{sel}", "--resolution",
+                 "24"]) == 0  # fmt: skip
+    assert by_selection.read_bytes() == by_box.read_bytes()  # the same Gaussians, the same mesh
+    out = tmp_path / "eval"
+    assert main(["eval", str(scene_file), str(scene_file), "--prompt-original", "a blue cube", "--prompt-edit",
+                 "a red cube", "--roi", f"select:{sel}", "--views", "2", "--size", "32", "--out", str(out)]) == 0  # fmt: skip
+    views = json.loads((out / "eval.json").read_text())["views"]
+    selection = Selection.load(sel)
+    assert views["orbit_from"] == "roi" and views["roi"] == f"select:{sel}"
+    assert views["center"] == pytest.approx(selection.center.tolist(), abs=1e-6)
