@@ -6,7 +6,6 @@ import argparse
 import logging
 from pathlib import Path
 
-from gaussedit.errors import GaussEditError
 from gaussedit.io import load_scene, save_scene
 
 logger = logging.getLogger(__name__)
@@ -27,11 +26,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from gaussedit.cli.args import check_output_file
+
     src, dst = Path(args.input), Path(args.output)
-    if dst.exists() and src.exists() and dst.resolve() == src.resolve():
-        raise GaussEditError(f"output {str(dst)!r} is the input file; choose another output path")
-    if dst.exists() and not args.force:
-        raise GaussEditError(f"output {str(dst)!r} already exists; pass --force to overwrite it")
+    check_output_file(dst, inputs=(src,), force=args.force)
     scene = load_scene(src)
     save_scene(scene, dst)
     logger.info("wrote %s (%d Gaussians, SH degree %d)", dst, len(scene), scene.sh_degree)

@@ -38,7 +38,8 @@ def _register_edit(sub: argparse._SubParsersAction) -> None:
         description="Edit a scene with GaussEdit's adaptive global-local SDS loop. PIPELINE is a TOML file or a "
         "built-in pipeline name (e.g. 'mock': CPU renderer + mock guidance). SPEC is box:XMIN,YMIN,ZMIN,XMAX,YMAX,"
         "ZMAX, sphere:CX,CY,CZ,R or obb:CX,CY,CZ,HX,HY,HZ,QW,QX,QY,QZ in scene coordinates. Writes DIR/edited.ply, "
-        "before.png, after.png, turntable.mp4 (before | after), report.json and checkpoints/. See docs/editing.md.",
+        "layer.safetensors (the edit as a layer: gaussedit layers), before.png, after.png, turntable.mp4 (before | "
+        "after), report.json and checkpoints/. See docs/editing.md.",
     )
     p.add_argument("scene", nargs="?", help="input scene (.ply, .compressed.ply, .splat, .spz, .sog) or 3DGS "
                    "training-output folder (its newest point_cloud/iteration_N); optional with --resume")
@@ -69,6 +70,10 @@ def _register_edit(sub: argparse._SubParsersAction) -> None:
         help="continue the run in DIR from its newest good checkpoint (a damaged newer one is renamed *.damaged, "
         "with a warning), or from exactly the checkpoint FILE given",
     )  # fmt: skip
+    p.add_argument("--recipe", metavar="LAYER", help="rerun the edit a layer file records (its pipeline, prompts, "
+                   "seed, region and models; SCENE defaults to the recorded scene): the same edited.ply bytes")
+    p.add_argument("--layer-only", action="store_true",
+                   help="write the edit as layer.safetensors only, not the whole edited.ply (gaussedit layers apply)")
     p.add_argument("--force", action="store_true", help="write into a non-empty --out folder")
     p.add_argument(
         "--plan", action="store_true",
@@ -115,7 +120,8 @@ def run_edit_command(args: argparse.Namespace) -> int:
         scene=args.scene, pipeline=args.config, out=args.out, roi=args.roi, prompt=args.prompt, seed=args.seed,
         iterations=args.iterations, up=args.up, overrides=list(args.overrides), image=args.image,
         category=args.category, concept_steps=args.concept_steps, resume=args.resume, force=args.force,
-        plan_only=args.plan, progress=not getattr(args, "quiet", False),
+        plan_only=args.plan, progress=not getattr(args, "quiet", False), recipe=args.recipe,
+        layer_only=args.layer_only,
     )  # fmt: skip
     try:
         answer = run_request(request)

@@ -14,7 +14,6 @@ import logging
 from pathlib import Path
 
 from gaussedit.cli.args import finite_float
-from gaussedit.errors import GaussEditError
 
 logger = logging.getLogger(__name__)
 
@@ -50,23 +49,13 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from gaussedit.cli.args import check_output_file
     from gaussedit.io import load_scene
     from gaussedit.mesh.extract import MESH_SUFFIXES, check_mesh_args, extract_mesh, save_mesh
     from gaussedit.scene.roi import parse_roi, split_scene
 
     src, dst = Path(args.scene), Path(args.output)
-    if dst.suffix.lower() not in MESH_SUFFIXES:
-        raise GaussEditError(
-            f"output {str(dst)!r} has an unsupported suffix; use one of {', '.join(MESH_SUFFIXES)}"
-        )
-    if dst.exists() and src.exists() and dst.resolve() == src.resolve():
-        raise GaussEditError(f"output {str(dst)!r} is the input file; choose another output path")
-    if dst.exists() and not args.force:
-        raise GaussEditError(f"output {str(dst)!r} already exists; pass --force to overwrite it")
-    if dst.is_dir():
-        raise GaussEditError(f"output {str(dst)!r} is a folder; give a file name ending in .glb, .obj or .ply")
-    if not (dst.parent if str(dst.parent) else Path(".")).is_dir():
-        raise GaussEditError(f"output folder {str(dst.parent)!r} does not exist; create it first")
+    check_output_file(dst, suffixes=tuple(MESH_SUFFIXES), inputs=(src,), force=args.force)
     check_mesh_args(args.resolution, args.level, args.min_opacity, args.faces, None, args.components)
     roi = parse_roi(args.roi)
     scene = load_scene(src)

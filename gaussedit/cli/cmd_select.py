@@ -100,14 +100,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _check_output(path: Path, what: str, suffix: str, force: bool) -> None:
-    if path.suffix.lower() != suffix:
-        raise GaussEditError(f"{what} {str(path)!r} must end in {suffix}")
-    if path.is_dir():
-        raise GaussEditError(f"{what} {str(path)!r} is a folder; give a file name ending in {suffix}")
-    if path.exists() and not force:
-        raise GaussEditError(f"{what} {str(path)!r} already exists; pass --force to overwrite it")
-    if not (path.parent if str(path.parent) else Path(".")).is_dir():
-        raise GaussEditError(f"the folder of {what} {str(path)!r} does not exist; create it first")
+    from gaussedit.cli.args import check_output_file
+
+    check_output_file(path, what=what, suffixes=(suffix,), force=force)
 
 
 def parse_click(text: str) -> tuple[float, float, bool]:

@@ -52,6 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
         cmd_eval,
         cmd_export_mesh,
         cmd_info,
+        cmd_layers,
         cmd_pipelines,
         cmd_plugins,
         cmd_render,
@@ -69,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     for module in (cmd_edit, cmd_concept, cmd_info, cmd_convert, cmd_render, cmd_select, cmd_export_mesh, cmd_eval,
-                   cmd_plugins, cmd_pipelines, cmd_ui, cmd_batch, cmd_doctor):
+                   cmd_layers, cmd_plugins, cmd_pipelines, cmd_ui, cmd_batch, cmd_doctor):
         module.register(sub)
     return parser
 

@@ -69,6 +69,9 @@ class EditContext:
         scene_path: the scene's file, recorded in checkpoints and the report (lets ``--resume`` find it).
         pipeline_label: where the config came from, for the report.
         progress: show rich progress bars when stderr is a terminal.
+        layer_only: write the edit's layer (``layer.safetensors``) and not the whole ``edited.ply``.
+        recipe_models: a recipe's models (``--recipe``): the loaded ones must have their names and fingerprints
+            (:func:`gaussedit.edit.recipe.check_recipe_models`, before the split logs anything).
     """
 
     def __init__(
@@ -81,8 +84,11 @@ class EditContext:
         scene_path: Path | None = None,
         pipeline_label: str = "config",
         progress: bool = False,
+        layer_only: bool = False,
+        recipe_models: dict[str, dict[str, str]] | None = None,
     ) -> None:
         t0 = time.perf_counter()
+        self.layer_only = layer_only
         self.config = config
         self.registry = registry or Registry()
         self.out_dir = Path(out_dir) if out_dir is not None else None
@@ -102,6 +108,10 @@ class EditContext:
         self.guidance, self.regularizer, self.refiner, self.concept = c.guidance, c.regularizer, c.refiner, c.concept
         self.view_sampler, self.regularizer_views = c.view_sampler, c.regularizer_views
         self.setup_warnings = c.warnings
+        if recipe_models is not None:
+            from gaussedit.edit.recipe import check_recipe_models, model_fingerprints
+
+            check_recipe_models(recipe_models, model_fingerprints(c.guidance, c.regularizer))
         self.numerics = NumericalGuard.for_pipeline(config, "stage 2 (optimisation)", "edit.lr", LR_KEYS)
         self.hook_settings = hook_settings(self.registry, config.hooks)  # [hooks.*]: unknown names fail here
         self._hooks: Any = None

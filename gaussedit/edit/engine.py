@@ -172,6 +172,8 @@ def run_edit(
     force: bool = False,
     scene_path: str | Path | None = None,
     pipeline_label: str | None = None,
+    layer_only: bool = False,
+    recipe_models: dict[str, dict[str, str]] | None = None,
 ) -> EditResult:
     """Edit a scene: ROI -> initialization -> the adaptive global-local loop -> later stages -> outputs.
 
@@ -187,6 +189,9 @@ def run_edit(
         force: overwrite a non-empty ``out_dir`` (see :func:`check_out_dir`).
         scene_path: the scene's file when ``scene`` is already loaded (recorded for ``--resume``).
         pipeline_label: where the config came from (for the report).
+        layer_only: write ``layer.safetensors`` and not ``edited.ply`` (``--layer-only``).
+        recipe_models: a recipe's models (:func:`~gaussedit.edit.outputs.model_fingerprints`): the run's must
+            have the same fingerprints (``--recipe``), checked once they are loaded, before any work.
 
     Raises:
         GaussEditError: any user error, before anything is written.
@@ -234,6 +239,8 @@ def run_edit(
         scene_path=Path(scene_path) if scene_path is not None else None,
         pipeline_label=pipeline_label or "config",
         progress=progress,
+        layer_only=layer_only,
+        recipe_models=recipe_models,
     )
     if data is not None:
         engine.restore(data)

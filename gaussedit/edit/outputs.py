@@ -18,9 +18,10 @@ from gaussedit.edit.context import EditContext
 from gaussedit.edit.export import prepare_mesh, write_mesh
 from gaussedit.edit.optimize import LOOP_PHASES
 from gaussedit.edit.preview import output_names, up_axis_report, write_turntable
+from gaussedit.edit.recipe import model_fingerprints
 from gaussedit.edit.report import REPORT_VERSION, software_versions, write_json
 from gaussedit.memory import available_memory, gib, process_peak_rss
-from gaussedit.run.folder import AFTER_FILE, BEFORE_FILE, REPORT_FILE, SCENE_FILE
+from gaussedit.run.folder import AFTER_FILE, BEFORE_FILE, LAYER_FILE, REPORT_FILE, SCENE_FILE
 from gaussedit.scene.gaussians import Gaussians
 from gaussedit.scene.roi import ROI
 
@@ -120,6 +121,30 @@ def run_report(ctx: EditContext, evaluation: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+RECIPE_VERSION = 1
+"""The ``recipe`` entry of a layer file (``gaussedit edit --recipe`` reads it)."""
+
+
+def edit_recipe(ctx: EditContext) -> dict[str, Any]:
+    """How the edit was made, for its layer: the resolved pipeline, prompts, concept, seed, region, iterations,
+    the models' and the scene's fingerprints, versions (``gaussedit edit --recipe`` reruns it)."""
+    cfg = ctx.config
+    return {
+        "recipe": RECIPE_VERSION,
+        "pipeline": ctx.pipeline_label,
+        "config": config_to_dict(cfg),
+        "prompts": ctx.prompts.as_dict(),
+        "concept": concept_summary(ctx.concept),
+        "seed": cfg.seed,
+        "roi": ctx.roi.to_spec(),
+        "iterations": cfg.edit.iterations,
+        "models": model_fingerprints(ctx.guidance, ctx.regularizer),
+        "scene": {"path": str(ctx.scene_path) if ctx.scene_path else None, "fingerprint": ctx.fingerprint,
+                  "count": len(ctx.input_scene), "sh_degree": ctx.sh_degree},  # fmt: skip
+        "versions": software_versions(_components(cfg)),
+    }
+
+
 def evaluate(ctx: EditContext) -> dict[str, Any]:
     """The ``[evaluation]`` figures on held-out views (:mod:`gaussedit.edit.heldout_figures`)."""
     from gaussedit.edit.heldout_figures import edit_metrics, janus_figures
@@ -133,11 +158,18 @@ def finish_run(ctx: EditContext) -> EditResult:
     from gaussedit.io import save_scene
     from gaussedit.io.images import image_grid, save_png
 
+    from gaussedit.io.layer_file import save_layer
+    from gaussedit.scene.layer import EditLayer
+
     t0 = time.perf_counter()
     final = ctx.scene()
     if ctx.out_dir is not None:
         mesh = prepare_mesh(ctx)  # before any output: a degenerate mesh fails with nothing written
-        save_scene(final, ctx.out_dir / SCENE_FILE)
+        layer = EditLayer.from_edit(ctx.input_scene, ctx.split.inside_mask, ctx.edited(), edit_recipe(ctx),
+                                    result=final)  # fmt: skip
+        save_layer(layer, ctx.out_dir / LAYER_FILE)
+        if not ctx.layer_only:
+            save_scene(final, ctx.out_dir / SCENE_FILE)
         ctx.mesh_file = write_mesh(mesh, ctx.out_dir)
         cams = ctx.preview_cameras()
         columns = min(ctx.config.edit.preview.columns, len(cams))

@@ -215,7 +215,11 @@ def output_names(ctx: "EditContext", scene: str, before: str, after: str) -> dic
     """The report's ``outputs``: the scene and previews, and the turntable when written."""
     if ctx.out_dir is None:
         return {}
-    out = {"scene": scene, "before": before, "after": after}
+    from gaussedit.run.folder import LAYER_FILE
+
+    out = {"scene": scene, "before": before, "after": after, "layer": LAYER_FILE}
+    if getattr(ctx, "layer_only", False):
+        del out["scene"]
     if ctx.config.edit.preview.turntable:
         out["turntable"] = TURNTABLE_FILE
     return out

@@ -50,6 +50,9 @@ class EditRequest:
         plan_only: ``--plan``: return the memory and time plan, run nothing.
         progress: show progress bars on a terminal.
         concept_root: where learned concepts are cached (None: the user cache; a batch uses its own folder).
+        recipe: ``--recipe``: a layer file whose recipe is rerun (:mod:`gaussedit.edit.recipe`); SCENE is then
+            optional (default: the recorded scene).
+        layer_only: ``--layer-only``: write ``layer.safetensors`` and not ``edited.ply``.
     """
 
     scene: str | None = None
@@ -69,6 +72,8 @@ class EditRequest:
     plan_only: bool = False
     progress: bool = True
     concept_root: Path | None = None
+    recipe: str | None = None
+    layer_only: bool = False
 
     def check(self) -> None:
         """Refuse a request whose parts do not go together (one line naming the flags).
@@ -78,6 +83,20 @@ class EditRequest:
                 a fresh edit without SCENE, ``--config`` or (unless ``plan_only``) ``--out``; ``--image`` without
                 ``--category`` or back.
         """
+        if self.recipe:
+            conflicting = [
+                flag for flag, value in (("--config", self.pipeline), ("--roi", self.roi), ("--prompt", self.prompt),
+                                         ("--seed", self.seed), ("--iterations", self.iterations),
+                                         ("--set", self.overrides), ("--image", self.image),
+                                         ("--category", self.category), ("--resume", self.resume), ("--up", self.up))
+                if value
+            ]  # fmt: skip
+            if conflicting:
+                raise GaussEditError(f"--recipe reruns the edit its layer records; drop {', '.join(conflicting)} (only "
+                                     "SCENE, --out, --force and --layer-only may be given)")  # fmt: skip
+            if not self.out and not self.plan_only:
+                raise GaussEditError("missing --out: usage is gaussedit edit --recipe LAYER [SCENE] --out DIR")
+            return
         if self.resume:
             not_hooks = [item for item in self.overrides if not item.strip().startswith("hooks.")]
             conflicting = [
@@ -195,12 +214,19 @@ def run_request(request: EditRequest, *, registry: Any = None) -> Any:
     request.check()
     if request.out and not request.plan_only:  # the output folder first: before any file is read
         check_out_dir(Path(request.out), force=request.force, resuming=bool(request.resume))
+    if request.recipe:
+        from gaussedit.edit.recipe import recipe_run
+
+        rerun = recipe_run(request.recipe, request.scene, request.out)
+        return run_edit(rerun.scene, rerun.config, out_dir=request.out, progress=request.progress, force=request.force,
+                        pipeline_label=str(rerun.layer.recipe.get("pipeline") or request.recipe), scene_path=rerun.scene,
+                        registry=registry, layer_only=request.layer_only, recipe_models=rerun.models)  # fmt: skip
     if request.resume:
         config = None
         if request.iterations is not None or request.overrides:
             config = resume_config(Path(request.resume), request.iterations, request.overrides)
         return run_edit(request.scene, config, out_dir=request.out, resume=request.resume, progress=request.progress,
-                        scene_path=request.scene, registry=registry)  # fmt: skip
+                        scene_path=request.scene, registry=registry, layer_only=request.layer_only)  # fmt: skip
     prepared = prepare_request(request)
     if request.plan_only:
         return edit_plan_for(prepared, calibrate=True)
@@ -208,4 +234,5 @@ def run_request(request: EditRequest, *, registry: Any = None) -> Any:
     return run_edit(
         prepared.gaussians, prepared.config, out_dir=request.out, progress=request.progress, force=request.force,
         pipeline_label=request.pipeline, scene_path=prepared.scene_file, registry=registry,
+        layer_only=request.layer_only,
     )  # fmt: skip

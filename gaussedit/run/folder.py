@@ -2,7 +2,7 @@
 and what ``--force`` removes.
 
 ``<out>/`` holds :data:`OUTPUT_FILES` (``edited.ply``, ``before.png``, ``after.png``, ``report.json``,
-``turntable.mp4`` (gaussedit.edit.preview)) and
+``turntable.mp4`` (gaussedit.edit.preview), ``layer.safetensors`` (gaussedit.scene.layer)) and
 ``checkpoints/`` (:mod:`gaussedit.run.checkpoint`); ``gaussedit demo`` adds ``input.ply`` and a mesh export
 ``edited_mesh.*``. Other files in the folder are the user's and are never touched.
 """
@@ -22,7 +22,12 @@ BEFORE_FILE = "before.png"
 AFTER_FILE = "after.png"
 REPORT_FILE = "report.json"
 TURNTABLE_FILE = "turntable.mp4"
-OUTPUT_FILES = (SCENE_FILE, BEFORE_FILE, AFTER_FILE, REPORT_FILE, TURNTABLE_FILE)
+LAYER_FILE = "layer.safetensors"
+"""The edit as a layer (:mod:`gaussedit.scene.layer`): what it removed and added, and its recipe."""
+RECIPE_SELECTION_FILE = "recipe-selection.safetensors"
+"""The region of a ``--recipe`` rerun whose ``select:`` file is gone: the layer's rows, written first
+(:mod:`gaussedit.edit.recipe`); a folder holding only it counts as empty."""
+OUTPUT_FILES = (SCENE_FILE, BEFORE_FILE, AFTER_FILE, REPORT_FILE, TURNTABLE_FILE, LAYER_FILE, RECIPE_SELECTION_FILE)
 MESH_FILE = "edited_mesh"
 """Stem of the mesh export: ``edited_mesh.<format>`` (gaussedit.edit.export)."""
 _MESH_SUFFIXES = ("glb", "obj", "ply", "mtl", "png")  # edited_mesh.<format>, and an OBJ's material and texture
@@ -68,7 +73,7 @@ def check_out_dir(out_dir: Path, *, force: bool = False, resuming: bool = False)
     """
     out_dir = Path(out_dir)
     check_writable_folder(out_dir)
-    if resuming or not out_dir.exists() or not any(out_dir.iterdir()):
+    if resuming or not out_dir.exists() or not any(p.name != RECIPE_SELECTION_FILE for p in out_dir.iterdir()):
         return
     if not force:
         raise GaussEditError(
