@@ -302,6 +302,7 @@ def evaluate_scenes(
     force: bool = False,
     turntable_frames: int = 24,
     turntable_size: int = 128,
+    layers: Sequence[str | os.PathLike[str]] | None = None,
 ) -> dict[str, Any]:
     """CLIP directional similarity and DINO similarity of an edit, from ``views`` orbit renders of both scenes.
 
@@ -331,12 +332,15 @@ def evaluate_scenes(
             ``cpu`` or ``torch``).
         out_dir: when given, write :data:`EVAL_FILES` there (refused when it is not empty, unless ``force``), after
             every figure is computed; a failed write removes what this call wrote.
+        layers: the edit's layer files, in order (applied to ``original`` they give ``edited``): the regions of
+            the ``preservation`` figures (:mod:`gaussedit.evaluation.preservation`); without them ``roi`` is the
+            region; with neither there are none.
         turntable_frames, turntable_size: frames (>= 1) and pixels (>= 8) of ``turntable.gif`` (the edited scene on
             the same orbit, ``360 / turntable_frames`` degrees per frame).
 
     Returns:
         The report (JSON-ready; what ``eval.json`` holds): ``clip_directional`` and ``dino`` (per view and mean,
-        also ×100), ``views``, ``encoders`` (names and fingerprints), ``prompts``, ``reference``, the scenes'
+        also ×100), ``preservation`` (PSNR and SSIM outside the edited regions, or null), ``views``, ``encoders`` (names and fingerprints), ``prompts``, ``reference``, the scenes'
         ``original``/``edited`` paths and fingerprints, and ``files`` written (empty without ``out_dir``).
 
     Raises:
@@ -362,6 +366,9 @@ def evaluate_scenes(
     # everything the user can get wrong is checked before any rendering
     roi_center, roi_radius = roi_orbit(roi) if roi is not None else (None, None)
     encs = load_encoders(encoders)
+    from gaussedit.io.layer_file import load_layer
+
+    loaded_layers = [(os.fspath(p), load_layer(p)) for p in layers or ()]
     ref_path: str | None = None
     if reference is None:
         ref_images = None
@@ -372,6 +379,12 @@ def evaluate_scenes(
         ref_images = load_reference_image(reference)
     orig_scene, orig_path = _scene(original, "original")
     edit_scene, edit_path = _scene(edited, "edited")
+    regions = None  # the edited regions, for the preservation figures (docs/evaluation.md)
+    if loaded_layers or roi is not None:
+        from gaussedit.evaluation.preservation import regions_from_layers, regions_from_roi
+
+        regions = (regions_from_layers(loaded_layers, orig_scene, edit_scene) if loaded_layers
+                   else regions_from_roi(roi, orig_scene, edit_scene, "roi"))  # fmt: skip
     up_source = "given"
     if up_axis == "auto":  # the original scene's, as edit, render and ui find it
         from gaussedit.io.scene_source import detect_scene_up
@@ -419,6 +432,15 @@ def evaluate_scenes(
     orig_images = render_views(render_impl, orig_scene, cameras)
     edit_images = render_views(render_impl, edit_scene, cameras)
 
+    preserved = None
+    if regions:
+        from gaussedit.evaluation.preservation import preservation
+
+        preserved = preservation(render_impl, orig_scene, edit_scene, cameras, regions, orig_images, edit_images)
+        outside = preserved["outside"]
+        logger.info("outside the edited regions: PSNR %s dB, SSIM %s", outside["psnr_db"] if outside["mse"] else "inf",
+                    outside["ssim"])  # fmt: skip
+
     text = encs.clip.embed_texts([prompt_original, prompt_edit])
     clip = clip_directional_similarity(orig_images, edit_images, text[0], text[1], encs.clip)
     dino = dino_similarity(edit_images, ref_images if ref_images is not None else orig_images, encs.dino)
@@ -452,6 +474,7 @@ def evaluate_scenes(
         "encoders": encs.describe(),
         "clip_directional": clip.as_dict(),
         "dino": dino.as_dict(),
+        "preservation": preserved,
         "files": [],
     }
     logger.info("CLIP directional similarity %s, DINO similarity %s", _fmt(clip.mean), _fmt(dino.mean))

@@ -139,19 +139,29 @@ class EditLayer:
         Raises:
             ConfigError: ``scene`` is not the source (without ``rebase``), or the result is not the recorded one.
         """
-        added = self.added.with_sh_degree(scene.sh_degree).to(scene.device, scene.dtype)
         if not rebase or scene_fingerprint(scene) == self.source_fingerprint:
             self._check_source(scene, label)
-            keep = ~self.removed_mask().to(scene.device)
-            result = Gaussians.concat([scene.subset(keep), added])
+            result = self.assemble(scene, ~self.removed_mask())
             if check_result and self.result_fingerprint and scene_fingerprint(result) != self.result_fingerprint:
                 raise ConfigError(f"{label} does not give the scene it recorded on its source (a damaged or edited "
                                   "layer file); make the edit again")  # fmt: skip
             return result
         keep, missing = self.rebased_keep(scene)
         logger.info("%s rebased: %d of its %d removed rows found and removed, %d no longer there; %d added", label,
-                    self.removed_count - missing, self.removed_count, missing, len(added))  # fmt: skip
-        return Gaussians.concat([scene.subset(keep), added])
+                    self.removed_count - missing, self.removed_count, missing, self.added_count)  # fmt: skip
+        return self.assemble(scene, keep)
+
+    def keep_in(self, scene: Gaussians) -> Tensor:
+        """(N,) bool: the rows of ``scene`` this layer keeps (its source: all but the removed; another scene: all
+        but those found by their digests)."""
+        if len(scene) == self.source_count and scene_fingerprint(scene) == self.source_fingerprint:
+            return ~self.removed_mask()
+        return self.rebased_keep(scene)[0]
+
+    def assemble(self, scene: Gaussians, keep: Tensor) -> Gaussians:
+        """``scene``'s rows where ``keep`` (N,) bool, in order, then the added Gaussians at its SH degree."""
+        added = self.added.with_sh_degree(scene.sh_degree).to(scene.device, scene.dtype)
+        return Gaussians.concat([scene.subset(keep.to(scene.device)), added])
 
     def rebased_keep(self, scene: Gaussians) -> tuple[Tensor, int]:
         """((N,) bool rows of ``scene`` to keep, how many removed rows are not in it): each removed row is found

@@ -188,3 +188,40 @@ def test_info_and_diff_describe_layers(chain, capsys):
     diff = json.loads(capsys.readouterr().out)
     assert diff["same_source"] is False and diff["recipe"]["roi"] == [CUBE_A, CUBE_B]
     assert diff["recipe"]["prompts.local.text"] == ["a red sphere", "a blue cone"]
+
+
+def test_eval_reports_how_well_everything_outside_the_edits_is_preserved(chain, scene_file, tmp_path, capsys):
+    """``gaussedit eval`` with the two layers: PSNR/SSIM outside both regions (the mock edits leave every other
+    Gaussian bit-identical: near-identical renders there), per region its surroundings; a scene changed outside
+    the regions scores far lower."""
+    from gaussedit.evaluation import evaluate_scenes
+
+    run_a, run_b = chain
+    layers = [run_a / "layer.safetensors", run_b / "layer.safetensors"]
+    common = {"prompt_original": "a red cube", "prompt_edit": "a red sphere", "views": 4, "size": 64}
+    report = evaluate_scenes(scene_file, run_b / "edited.ply", layers=layers, **common)
+    kept = report["preservation"]
+    assert set(kept["regions"]) == {str(p) for p in layers}
+    assert kept["outside"]["pixels"] > 0 and kept["outside"]["ssim"] > 0.999
+    assert kept["outside"]["psnr_db"] is None or kept["outside"]["psnr_db"] > 50
+    for region in kept["regions"].values():
+        assert 0 < region["covered_share"] < 0.5 and region["surroundings"]["pixels"] > 0
+    damaged = load_scene(run_b / "edited.ply")
+    damaged.sh_dc[: len(damaged) // 3] += 0.5  # the ground's first rows, outside both regions, brighter
+    worse = evaluate_scenes(scene_file, damaged, layers=None, roi=CUBE_A, **common)["preservation"]
+    assert worse["outside"]["psnr_db"] < 35 and worse["outside"]["ssim"] < kept["outside"]["ssim"]
+    capsys.readouterr()
+    assert main(["eval", str(scene_file), str(run_a / "edited.ply"), "--prompt-original", "a", "--prompt-edit", "b",
+                 "--layer", str(layers[1]), "--out", str(tmp_path / "ev")]) == 2  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "do not give the edited scene" in err[0], err
+    assert not (tmp_path / "ev").exists()
+
+
+def test_eval_of_a_run_folder_uses_its_own_layer(chain, scene_file, tmp_path):
+    run_a, _ = chain
+    out = tmp_path / "ev"
+    assert main(["eval", str(scene_file), str(run_a / "edited.ply"), "--prompt-original", "a red cube",
+                 "--prompt-edit", "a red sphere", "--views", "2", "--size", "48", "--out", str(out)]) == 0  # fmt: skip
+    report = json.loads((out / "eval.json").read_text())
+    assert list(report["preservation"]["regions"]) == [str(run_a / "layer.safetensors")]
