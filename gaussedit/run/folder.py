@@ -27,7 +27,7 @@ LAYER_FILE = "layer.safetensors"
 RECIPE_SELECTION_FILE = "recipe-selection.safetensors"
 """The region of a ``--recipe`` rerun whose ``select:`` file is gone: the layer's rows, written first
 (:mod:`gaussedit.edit.recipe`); a folder holding only it counts as empty."""
-OUTPUT_FILES = (SCENE_FILE, BEFORE_FILE, AFTER_FILE, REPORT_FILE, TURNTABLE_FILE, LAYER_FILE, RECIPE_SELECTION_FILE)
+OUTPUT_FILES = (SCENE_FILE, BEFORE_FILE, AFTER_FILE, REPORT_FILE, TURNTABLE_FILE, LAYER_FILE)
 MESH_FILE = "edited_mesh"
 """Stem of the mesh export: ``edited_mesh.<format>`` (gaussedit.edit.export)."""
 _MESH_SUFFIXES = ("glb", "obj", "ply", "mtl", "png")  # edited_mesh.<format>, and an OBJ's material and texture
@@ -88,7 +88,7 @@ def clean_out_dir(out_dir: Path) -> None:
     out_dir = Path(out_dir)
     if not out_dir.is_dir():
         return
-    for name in OUTPUT_FILES:
+    for name in (*OUTPUT_FILES, RECIPE_SELECTION_FILE):
         (out_dir / name).unlink(missing_ok=True)
     for old in list_checkpoints(out_dir):
         old.unlink()
@@ -128,7 +128,8 @@ def _is_run_output(name: str) -> bool:
     """Whether gaussedit writes a file of this name into a run folder (the engine's outputs, the mesh export with an
     OBJ's sidecars, and ``gaussedit demo``'s ``input.ply``)."""
     stem, _, suffix = name.partition(".")
-    return name in OUTPUT_FILES or name == "input.ply" or (stem == MESH_FILE and suffix in _MESH_SUFFIXES)
+    return (name in OUTPUT_FILES or name in ("input.ply", RECIPE_SELECTION_FILE)
+            or (stem == MESH_FILE and suffix in _MESH_SUFFIXES))  # fmt: skip
 
 
 def remove_stale_temporaries(run_dir: str | Path) -> list[Path]:

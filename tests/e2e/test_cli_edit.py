@@ -29,7 +29,8 @@ def test_edit_writes_every_output(demo_scene, demo_scene_file, tmp_path, capsys)
     )  # fmt: skip
     assert code == 0, err
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["after.png", "before.png", "checkpoints", "edited.ply", "report.json", "turntable.mp4"]
+    assert names == ["after.png", "before.png", "checkpoints", "edited.ply", "layer.safetensors", "report.json",
+                     "turntable.mp4"]
     report = json.loads((out / "report.json").read_text())
     assert report["seed"] == 2 and report["scene"]["path"] == str(demo_scene_file.resolve())
     assert report["prompts"]["local"]["text"] == "a red sphere"
@@ -105,8 +106,8 @@ def test_demo(tmp_path, capsys):
     code, err = _run(capsys, "demo", "--out", str(out), "--iterations", "4")
     assert code == 0, err
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["after.png", "before.png", "checkpoints", "edited.ply", "input.ply", "report.json",
-                     "turntable.mp4"]
+    assert names == ["after.png", "before.png", "checkpoints", "edited.ply", "input.ply", "layer.safetensors",
+                     "report.json", "turntable.mp4"]
     report = json.loads((out / "report.json").read_text())
     assert report["config"]["edit"]["timesteps"]["milestones"] == [2]
     assert report["prompts"]["local"]["text"] == "a red sphere"
