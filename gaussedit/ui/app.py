@@ -23,6 +23,7 @@ import numpy as np
 
 from gaussedit.errors import GaussEditError
 from gaussedit.ui.fields import FieldRefused, NumberField, format_number
+from gaussedit.ui.layer_panel import LayerPanel
 from gaussedit.ui.selection_panel import SelectionPanel
 from gaussedit.ui.server_view import VIEW_MODES, BrowserCamera, ServerRenderer, server_renderer
 from gaussedit.ui.roi_model import ROI_SHAPES, RoiModel, euler_deg_to_wxyz, wireframe_segments, wxyz_to_euler_deg
@@ -137,10 +138,17 @@ class Editor:
         self._render_wake.set()
 
     def redraw_input(self) -> None:
-        """The selection changed: draw the input scene again with it highlighted (a run's preview, once shown,
+        """The selection changed: draw the scene again with it highlighted (a run's preview, while it is shown,
         stays as it is)."""
-        if self.session.result is self.session.scene:
+        if not self.session.showing_preview:
             self._show_splats(splat_arrays(self.session.shown_scene))
+
+    def scene_changed(self) -> None:
+        """The shown layers changed: draw the scene they give, its count and the emptied selection."""
+        self._show_splats(splat_arrays(self.session.shown_scene))
+        self.preview.value = self.session.result_label
+        self.selection_panel.count.value = self.session.selecting.info().text
+        self._roi_dirty.set()
 
     def _scene_visible(self) -> bool:
         toggle = getattr(self, "show_scene", None)  # not there yet while the scene is first shown
@@ -317,6 +325,7 @@ class Editor:
             folders = ", ".join(r.label for r in s.roots.roots)
             gui.add_markdown(f"Opened folders: {folders}")
         self.save_button.on_click(lambda _: self._action(self._save, self.save_message, "Save"))
+        self.layer_panel = LayerPanel(self)
         self._roi_dirty.set()
 
     def _number(self, field: NumberField, value: float) -> Any:
@@ -491,6 +500,10 @@ class Editor:
         if result.preview is not None:
             self._show_splats(result.preview)
             self.preview.value = result.preview_label
+        if result.layers_changed:  # a finished run's edit joined the layers; the selection was of the old scene
+            self.layer_panel.refresh()
+            self.selection_panel.count.value = self.session.selecting.info().text
+            self._roi_dirty.set()
         self.status.value = result.status
         if result.progress is not None:
             p = result.progress

@@ -90,7 +90,7 @@ class SelectionPanel:
         from gaussedit.scene.roi import parse_roi
 
         session = self.editor.session
-        return parse_roi(session.roi.spec()).contains(session.scene.means.detach())
+        return parse_roi(session.roi.spec()).contains(session.current.means.detach())
 
     def _save(self) -> str:
         return self.editor.session.save_selection(str(self.save_name.value), overwrite=bool(self.editor.overwrite.value))

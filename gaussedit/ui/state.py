@@ -22,6 +22,7 @@ import torch
 from gaussedit.errors import GaussEditError
 from gaussedit.scene.gaussians import Gaussians
 from gaussedit.ui import DEFAULT_UP
+from gaussedit.ui.layer_stack import LayerStack
 from gaussedit.ui.paths import AllowedRoots
 from gaussedit.ui.roi_model import RoiModel
 from gaussedit.ui.selecting import SelectionTool
@@ -123,6 +124,7 @@ class PollResult:
         status: one line for the status field.
         preview: new splats to show (None: unchanged).
         preview_label: what the shown splats are ("input scene", "step 20 of 30", "final (step 30)").
+        layers_changed: a finished run added its layer (the page's layer list is out of date).
     """
 
     state: str
@@ -130,6 +132,7 @@ class PollResult:
     status: str
     preview: SplatArrays | None = None
     preview_label: str = ""
+    layers_changed: bool = False
 
 
 @dataclass
@@ -143,6 +146,8 @@ class _RunView:
     shown_step: int = -1
     shown_final: bool = False
     error: str = ""
+    prompt: str = ""
+    layer_added: bool = False
 
 
 @dataclass
@@ -157,6 +162,7 @@ class UiSession:
     roi: RoiModel
     builtins: list[str]
     selecting: SelectionTool = field(repr=False, default=None)  # type: ignore[assignment]
+    layers: LayerStack = field(repr=False, default=None)  # type: ignore[assignment]
     _means: torch.Tensor = field(repr=False, default=None)  # type: ignore[assignment]
     _lock: threading.RLock = field(default_factory=threading.RLock, repr=False)
     _view: _RunView | None = field(default=None, repr=False)
@@ -218,6 +224,7 @@ class UiSession:
                       builtin_pipelines())  # fmt: skip
         session._means = scene.means.detach().to(torch.float64).cpu()
         session.selecting = _selection_tool(config, scene)
+        session.layers = LayerStack(scene)
         return session
 
     # ------------------------------------------------------------------ names
@@ -292,28 +299,108 @@ class UiSession:
         """
         from gaussedit.io.selection_file import save_selection
 
-        text = name.strip()
-        if text and not Path(text.replace("\\", "/")).suffix:
-            text = f"{text}.safetensors"
-        if not text.lower().endswith(".safetensors"):
-            raise GaussEditError(f"{text!r}: a selection file is .safetensors; name it NAME.safetensors")
-        path = self.roots.resolve(text, must_exist=False, for_write=True)
-        if path.exists() and not overwrite:
-            raise GaussEditError(f"{text!r} exists; tick Overwrite or choose another name")
+        path = self._target_file(name, ".safetensors", "a selection file", overwrite)
         selection = self.selecting.selection()
         save_selection(selection, path)
         return f"saved {self.roots.name_of(path)} ({selection.count} of {selection.total} Gaussians)"
 
+    def _target_file(self, name: str, suffix: str, what: str, overwrite: bool, *, scene: bool = False) -> Path:
+        """The file a Save button writes: ``name`` inside an opened folder, ``suffix`` added when it has none (and
+        required unless ``scene``); never the input scene.
+
+        Raises:
+            GaussEditError: a name outside the opened folders, another suffix, the input scene, an existing file
+                without ``overwrite``.
+        """
+        text = name.strip()
+        if text and not Path(text.replace("\\", "/")).suffix:
+            text = f"{text}{suffix}"
+        if not scene and not text.lower().endswith(suffix):
+            raise GaussEditError(f"{text!r}: {what} is {suffix}; name it NAME{suffix}")
+        path = self.roots.resolve(text, must_exist=False, for_write=True)
+        if path == self.scene_path:
+            raise GaussEditError(f"{text!r} is the input scene; save under another name")
+        if path.exists() and not overwrite:
+            raise GaussEditError(f"{text!r} exists; tick Overwrite or choose another name")
+        return path
+
+    @property
+    def showing_preview(self) -> bool:
+        """Whether the view shows a run's preview (its newest checkpoint or final scene) rather than
+        :attr:`current`."""
+        with self._lock:
+            return self._result is not None
+
     @property
     def shown_scene(self) -> Gaussians:
-        """What the 3D view draws: :attr:`result`, with the selection highlighted while it is the input scene."""
+        """What the 3D view draws: :attr:`result`, with the selection highlighted while no run's preview is shown."""
         with self._lock:
             if self._result is not None or self.selecting.mask is None:
                 return self.result
             from gaussedit.scene.gaussians import rgb_to_sh_dc, sh_dc_to_rgb
 
-            rgb = self.selecting.highlight(sh_dc_to_rgb(self.scene.sh_dc).clamp(0, 1))
-            return replace(self.scene, sh_dc=rgb_to_sh_dc(rgb).to(self.scene.sh_dc.dtype))
+            current = self.current
+            rgb = self.selecting.highlight(sh_dc_to_rgb(current.sh_dc).clamp(0, 1))
+            return replace(current, sh_dc=rgb_to_sh_dc(rgb).to(current.sh_dc.dtype))
+
+    # ------------------------------------------------------------------ layers
+    @property
+    def current(self) -> Gaussians:
+        """The scene the editor works on: the input with the shown layers applied (:mod:`gaussedit.ui.layer_stack`);
+        what a run edits, the ROI counts and a click selects."""
+        with self._lock:
+            return self.layers.composed()
+
+    def layer_action(self, action: str, index: int, *, name: str = "", overwrite: bool = False) -> str:
+        """``toggle``, ``up``, ``down``, ``remove`` or ``save`` the layer at ``index`` (0-based); what was done.
+
+        Raises:
+            GaussEditError: a run is going (its scene would change under it), no such layer, a bad save name.
+        """
+        with self._lock:
+            if self._view is not None and self._view.run.running:
+                raise GaussEditError("a run is still going; change the layers once it has stopped")
+            stack = self.layers
+            if action == "save":
+                return self._save_layer(index, name, overwrite)
+            done = {"toggle": lambda: stack.toggle(index), "up": lambda: stack.move(index, -1),
+                    "down": lambda: stack.move(index, 1), "remove": lambda: stack.remove(index)}[action]()  # fmt: skip
+            self._composition_changed()
+            return done
+
+    def _save_layer(self, index: int, name: str, overwrite: bool) -> str:
+        import shutil
+
+        entry = self.layers._entry(index)
+        path = self._target_file(name, ".safetensors", "a layer file", overwrite)
+        shutil.copyfile(entry.path, path)
+        return f"saved {entry.name} as {self.roots.name_of(path)}"
+
+    def _composition_changed(self) -> None:
+        """The shown layers changed: the scene, its counts and the selection follow (the selection is cleared: its
+        rows are another scene's)."""
+        current = self.layers.composed()
+        self._means = current.means.detach().to(torch.float64).cpu()
+        tool = self.selecting
+        self.selecting = SelectionTool(current, tool.renderer, tool.segmenter, up_axis=tool.up_axis, size=tool.size,
+                                       carry_views=tool.carry_views)  # fmt: skip
+        self._result = None
+        shown = sum(e.visible for e in self.layers.layers)
+        self._result_label = f"{shown} of {len(self.layers.layers)} layers" if self.layers.layers else "input scene"
+
+    def _run_scene_file(self) -> Path:
+        """The file a run edits: the input, or the shown layers' scene written into ``WORKSPACE/layers/``."""
+        if not self.layers.any_visible:
+            return self.scene_path
+        from gaussedit.io import save_scene
+        from gaussedit.scene.fingerprint import scene_fingerprint
+
+        current = self.layers.composed()
+        path = self.workspace / "layers" / f"scene-{scene_fingerprint(current)[:12]}.ply"
+        if not path.is_file():
+            path.parent.mkdir(parents=True, exist_ok=True)
+            save_scene(current, path)
+        return path
 
     # ------------------------------------------------------------------ runs
     def job(self, form: EditForm) -> EditJob:
@@ -343,7 +430,7 @@ class UiSession:
             if form.concept.strip() and form.concept != NO_CONCEPT:
                 concept = self.roots.resolve(form.concept.strip())
             return EditJob(
-                scene=self.scene_path, pipeline=pipeline, roi=spec, prompt=form.prompt.strip(),
+                scene=self._run_scene_file(), pipeline=pipeline, roi=spec, prompt=form.prompt.strip(),
                 iterations=int(form.iterations), preview_every=int(form.preview_every), category=form.category,
                 concept=concept, seed=self.config.seed, overrides=tuple(self.config.overrides), up=self.config.up,
             )  # fmt: skip
@@ -360,10 +447,10 @@ class UiSession:
             if self._view is not None and self._view.run.running:
                 raise GaussEditError("a run is still going; stop it first")
             job = self.job(form)
-            split = split_scene(self.scene, parse_roi(job.roi))
+            split = split_scene(self.current, parse_roi(job.roi))
             run = EditRun(next_run_dir(self.workspace / "runs"), job.iterations)
             run.start(job)
-            self._view = _RunView(run, job.roi, split.outside, splat_arrays(split.outside))
+            self._view = _RunView(run, job.roi, split.outside, splat_arrays(split.outside), prompt=job.prompt)
             return self.roots.name_of(run.run_dir)
 
     def stop(self) -> None:
@@ -420,7 +507,8 @@ class UiSession:
             elif progress.checkpoint is not None and progress.step > view.shown_step and not view.shown_final:
                 preview = self._load_checkpoint(view, progress)
             status = self._status(view, state, progress)
-            return PollResult(state, progress, status, preview, self._result_label)
+            added = preview is not None and view.layer_added
+            return PollResult(state, progress, status, preview, self._result_label, layers_changed=added)
 
     def _load_checkpoint(self, view: _RunView, progress: Progress) -> SplatArrays | None:
         from gaussedit.run.checkpoint import load_checkpoint
@@ -430,7 +518,7 @@ class UiSession:
         except (GaussEditError, OSError) as exc:  # pruned or being replaced: the next poll sees the newer one
             logger.debug("preview: %s", exc)
             return None
-        edited = data.edited.with_sh_degree(self.scene.sh_degree).to(dtype=self.scene.dtype)
+        edited = data.edited.with_sh_degree(self.scene.sh_degree).to(dtype=self.scene.dtype)  # the base's, as all
         self._result = Gaussians.concat([view.outside, edited])
         view.shown_step = progress.step
         self._result_label = f"step {progress.step} of {progress.total}"
@@ -444,11 +532,20 @@ class UiSession:
         except (GaussEditError, OSError) as exc:
             logger.debug("final preview: %s", exc)
             return None
-        self._result = edited
         view.shown_final = True
         view.shown_step = view.run.total
+        layer_file = view.run.run_dir / "layer.safetensors"
+        if layer_file.is_file():
+            try:
+                self.layers.add(f"{view.run.run_dir.name}: {view.prompt}", layer_file)
+                self._composition_changed()
+                view.layer_added = True
+            except GaussEditError as exc:  # a layer that does not read: show the run's scene as it is
+                logger.warning("%s: %s", layer_file, exc)
+        if not view.layer_added:
+            self._result = edited
         self._result_label = f"final (step {view.run.total})"
-        return splat_arrays(edited)
+        return splat_arrays(self.result)
 
     def _status(self, view: _RunView, state: str, progress: Progress) -> str:
         name = view.run.run_dir.name
@@ -473,7 +570,7 @@ class UiSession:
     def result(self) -> Gaussians:
         """What Save writes: the newest preview of the run (the final scene once done), else the input scene."""
         with self._lock:
-            return self.scene if self._result is None else self._result
+            return self.current if self._result is None else self._result
 
     @property
     def result_label(self) -> str:
@@ -493,16 +590,9 @@ class UiSession:
 
         if fmt not in SUPPORTED_WRITE:
             raise GaussEditError(f"cannot write format {fmt!r}; supported: {', '.join(SUPPORTED_WRITE)}")
-        text = name.strip()
-        if text and not Path(text.replace("\\", "/")).suffix:
-            text = f"{text}.{fmt}"
-        path = self.roots.resolve(text, must_exist=False, for_write=True)
-        if path == self.scene_path:
-            raise GaussEditError(f"{text!r} is the input scene; save under another name")
-        if path.exists() and not overwrite:
-            raise GaussEditError(f"{text!r} exists; tick Overwrite or choose another name")
+        path = self._target_file(name, f".{fmt}", "", overwrite, scene=True)
         with self._lock:
-            scene = self.scene if self._result is None else self._result
+            scene = self.current if self._result is None else self._result
         save_scene(scene, path, format=fmt)
         written = self.roots.name_of(path)
         logger.info("saved %s (%d Gaussians, %s)", path, len(scene), fmt)
