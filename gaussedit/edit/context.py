@@ -104,14 +104,17 @@ class EditContext:
         self.sh_degree = self.input_scene.sh_degree
         self.dtype = self.input_scene.dtype
         # before the ROI split: a config mistake fails before any heavy work
-        self.components = c = build_components(config, self.registry, self.device, self.dtype)
+        if recipe_models is None:
+            self.components = c = build_components(config, self.registry, self.device, self.dtype)
+        else:  # a recipe's models must be its own: checked once built, their loading logs held until then
+            from gaussedit.edit.recipe import check_recipe_models, held_logs, model_fingerprints
+
+            with held_logs():
+                self.components = c = build_components(config, self.registry, self.device, self.dtype)
+                check_recipe_models(recipe_models, model_fingerprints(c.guidance, c.regularizer))
         self.guidance, self.regularizer, self.refiner, self.concept = c.guidance, c.regularizer, c.refiner, c.concept
         self.view_sampler, self.regularizer_views = c.view_sampler, c.regularizer_views
         self.setup_warnings = c.warnings
-        if recipe_models is not None:
-            from gaussedit.edit.recipe import check_recipe_models, model_fingerprints
-
-            check_recipe_models(recipe_models, model_fingerprints(c.guidance, c.regularizer))
         self.numerics = NumericalGuard.for_pipeline(config, "stage 2 (optimisation)", "edit.lr", LR_KEYS)
         self.hook_settings = hook_settings(self.registry, config.hooks)  # [hooks.*]: unknown names fail here
         self._hooks: Any = None

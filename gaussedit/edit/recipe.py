@@ -10,6 +10,7 @@ deterministic on the CPU, so the rerun writes the same ``edited.ply`` bytes.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -86,6 +87,32 @@ def _region(roi: Any, layer: Any, gaussians: Any, out: Path) -> Any:
     return roi
 
 
+@contextlib.contextmanager
+def held_logs():
+    """Hold every log record emitted inside the block; let them out when it ends normally, drop them when it
+    raises. A recipe's model check can only run once the models are built, and building them logs: a refused
+    recipe must print its one line and nothing before it."""
+    held: list[logging.LogRecord] = []
+
+    class _Hold(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            held.append(record)
+
+    hold = _Hold()
+    loggers = [logging.getLogger(), *(log for log in logging.root.manager.loggerDict.values()
+                                      if isinstance(log, logging.Logger) and log.handlers)]  # fmt: skip
+    saved = [(log, log.handlers[:]) for log in loggers]
+    for log in loggers:  # every logger with handlers (gaussedit's CLI gives its own and each plugin's one)
+        log.handlers[:] = [hold]
+    try:
+        yield
+    finally:
+        for log, handlers in saved:
+            log.handlers[:] = handlers
+    for record in held:  # the block ended normally: out they go, each through its own logger's handlers
+        logging.getLogger(record.name).handle(record)
+
+
 def model_fingerprints(guidance: Any, regularizer: Any = None) -> dict[str, dict[str, str]]:
     """role -> {name, fingerprint} of the diffusion models a run's guidance and regulariser use ("" where a model
     does not identify its weights, as the mocks)."""
@@ -114,4 +141,4 @@ def check_recipe_models(expected: dict[str, dict[str, str]], actual: dict[str, d
                               f"{str(want.get('fingerprint'))[:16]!r}); restore its files to rerun the edit")  # fmt: skip
 
 
-__all__ = ["RecipeRun", "check_recipe_models", "model_fingerprints", "recipe_run"]
+__all__ = ["RecipeRun", "check_recipe_models", "held_logs", "model_fingerprints", "recipe_run"]

@@ -106,3 +106,40 @@ def test_image_prompt_edit_with_the_tiny_models_resumes_to_the_same_bytes(
     assert main(args) == 0, capsys.readouterr().err
     assert main(["--quiet", "edit", "--resume", str(split), "--iterations", "4"]) == 0, capsys.readouterr().err
     assert (split / "edited.ply").read_bytes() == (straight / "edited.ply").read_bytes()
+
+
+def test_a_recipe_reruns_an_onnx_edit_and_refuses_a_changed_model(scene_file, models, tmp_path: Path, capsys):
+    """``gaussedit edit --recipe``: the same bytes with the same exports; a changed weight in the primary model's
+    export (a valid graph, another fingerprint) is one line naming the model, exit 2, nothing written."""
+    import shutil
+
+    import numpy as np
+    import onnx
+    from onnx import numpy_helper
+
+    sd, mv = models
+    copy = tmp_path / "sd"
+    shutil.copytree(sd.folder, copy)
+    scene, path = scene_file
+    run = tmp_path / "run"
+    args = ["--quiet", "edit", str(path), "--config", "sd-mvdream", "--roi", scene.roi_spec, "--prompt", "a V* horse",
+            "--iterations", "2", "--seed", "3", "--out", str(run)]  # fmt: skip
+    for item in edit_overrides(copy, mv.folder):
+        args += ["--set", item]
+    assert main(args) == 0, capsys.readouterr().err
+    rerun = tmp_path / "rerun"
+    assert main(["--quiet", "edit", "--recipe", str(run / "layer.safetensors"), "--out", str(rerun)]) == 0
+    assert (rerun / "edited.ply").read_bytes() == (run / "edited.ply").read_bytes()
+
+    graph = max(copy.rglob("*.onnx"), key=lambda p: p.stat().st_size)
+    model = onnx.load(str(graph))
+    tensor = next(t for t in model.graph.initializer if t.data_type == onnx.TensorProto.FLOAT and t.dims)
+    changed = numpy_helper.to_array(tensor).copy()
+    changed.flat[0] += np.float32(0.25)
+    tensor.CopyFrom(numpy_helper.from_array(changed, tensor.name))
+    onnx.save(model, str(graph))
+    capsys.readouterr()
+    assert main(["edit", "--recipe", str(run / "layer.safetensors"), "--out", str(tmp_path / "changed")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "the guidance model" in err[0] and "is not the recipe's" in err[0], err
+    assert not (tmp_path / "changed").exists()
