@@ -499,18 +499,28 @@ def _blue_pixels(image: np.ndarray) -> np.ndarray:
     return (rgb[..., 2] - rgb[..., 0] > 80) & (rgb[..., 2] - rgb[..., 1] > 40)
 
 
-def _cube_on_screen(shot: np.ndarray) -> tuple[float, float]:
-    """(x, y) screenshot pixel at the middle of the largest blue blob left of the control panel (the cube; not the
-    panel's blue buttons, nor the gizmo's thin blue ring and arrow)."""
+def _cube_blob(shot: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the largest blue blob left of the control panel (the cube; not the panel's blue buttons, nor
+    the gizmo's thin blue ring and arrow)."""
     from scipy import ndimage
 
     blue = _blue_pixels(shot)
     blue[:, int(0.68 * shot.shape[1]) :] = False
     labels, n = ndimage.label(ndimage.binary_opening(blue, iterations=3))
     assert n > 0, "no blue blob on the screen"
-    largest = 1 + int(np.argmax(ndimage.sum(blue, labels, index=range(1, n + 1))))
-    ys, xs = np.nonzero(labels == largest)
+    return labels == 1 + int(np.argmax(ndimage.sum(blue, labels, index=range(1, n + 1))))
+
+
+def _cube_on_screen(shot: np.ndarray) -> tuple[float, float]:
+    """(x, y) screenshot pixel at the middle of :func:`_cube_blob`."""
+    ys, xs = np.nonzero(_cube_blob(shot))
     return float(np.median(xs)), float(np.median(ys))
+
+
+def _cube_box(image: np.ndarray) -> tuple[slice, slice]:
+    """The rows and columns of :func:`_cube_blob`'s bounding box, 6 pixels wider each way."""
+    ys, xs = np.nonzero(_cube_blob(image))
+    return slice(max(0, ys.min() - 6), ys.max() + 7), slice(max(0, xs.min() - 6), xs.max() + 7)
 
 
 def _orange_pixels(image: np.ndarray) -> np.ndarray:
@@ -548,11 +558,12 @@ def test_clicking_on_the_scene_selects_highlights_undoes_saves_and_runs(browser_
         def click_cube() -> None:
             ActionChains(driver).move_to_element_with_offset(canvas, *offset).pause(0.2).click().perform()
 
-        baseline = page.viewport()  # the ROI's yellow outline is orange enough: count what turns orange
+        baseline = page.viewport()  # the ROI's yellow outline is orange enough: count what turns orange on the cube
         cube_pixels = int(_blue_pixels(baseline).sum())
+        box = _cube_box(baseline)  # the cube's blob only: a hovered gizmo handle turns yellow
 
         def turned_orange() -> int:
-            return int((_orange_pixels(page.viewport()) & ~_orange_pixels(baseline)).sum())
+            return int((_orange_pixels(page.viewport()) & ~_orange_pixels(baseline))[box].sum())
 
         page.field("Click selects").click()
         time.sleep(1.0)  # the page registers the click callback
@@ -585,6 +596,20 @@ def test_clicking_on_the_scene_selects_highlights_undoes_saves_and_runs(browser_
         report = json.loads((tmp_path / "ws" / "runs" / "run-0001" / "report.json").read_text())
         roi = report["roi"]
         assert roi.startswith("select:") and Selection.load(roi.removeprefix("select:")).count == count, roi
+
+        # The run's edit is a layer: hiding it shows the cube as it was, showing it again the edit (issue 26).
+        page.shown("1. run-0001: a red sphere")
+        edited_blue = int(_blue_pixels(page.viewport()).sum())
+        page.click("Hide / show")
+        page.until_value("Preview", lambda v: v == "0 of 1 layers", "said the layer was hidden")
+        page.wait.until(lambda _: _blue_pixels(page.viewport()).sum() > 0.8 * cube_pixels,
+                        "the cube did not come back when its edit was hidden")  # fmt: skip
+        page.viewport("select-3-layer-hidden")
+        page.click("Hide / show")
+        page.until_value("Preview", lambda v: v == "1 of 1 layers", "said the layer was shown")
+        page.wait.until(lambda _: abs(int(_blue_pixels(page.viewport()).sum()) - edited_blue) <= 0.1 * cube_pixels,
+                        "the edit did not come back when its layer was shown")  # fmt: skip
+        print(f"layer: cube pixels {cube_pixels}, edited {edited_blue}")
 
 
 def driver_screenshot(driver, path: Path | None = None) -> np.ndarray:
