@@ -68,15 +68,11 @@ def run(args: argparse.Namespace) -> int:
         missing = args.original if not Path(args.original).exists() else args.edited
         raise GaussEditError(f"{missing}: no such scene file")
     out = Path(args.out) if args.out else default_out_dir(args.edited)
-    layers = args.layers
-    beside = Path(args.edited).parent / "layer.safetensors"
-    if not layers and args.roi is None and beside.is_file() and _is_layer_of(beside, args.original, args.edited):
-        layers = [str(beside)]  # a run folder's own layer: the edit's exact rows
     report = evaluate_scenes(
         args.original, args.edited, prompt_original=args.prompt_original, prompt_edit=args.prompt_edit,
         reference=args.reference, views=args.views, encoders=args.encoders, roi=args.roi, size=args.size,
         elevation_deg=args.elevation, fov_deg=args.fov, up_axis=args.up, out_dir=out, force=args.force,
-        layers=layers,
+        layers=args.layers, run_layer=Path(args.edited).parent / "layer.safetensors",
     )  # fmt: skip
     clip, dino = report["clip_directional"], report["dino"]
     clip_text = "undefined (zero image or text direction)" if clip["mean"] is None else f"{clip['mean_x100']:.2f}"
@@ -84,16 +80,3 @@ def run(args: argparse.Namespace) -> int:
     logger.info("CLIP directional similarity x100: %s; DINO similarity x100: %s; wrote %s", clip_text, dino_text, out)
     return 0
 
-
-def _is_layer_of(layer_file: Path, original: str, edited: str) -> bool:
-    """Whether the layer beside EDITED was made on ORIGINAL and gives EDITED (a run folder's own)."""
-    from gaussedit.io import load_scene
-    from gaussedit.io.layer_file import load_layer
-    from gaussedit.scene.fingerprint import scene_fingerprint
-
-    try:
-        layer = load_layer(layer_file)
-    except GaussEditError:
-        return False
-    return (layer.source_fingerprint == scene_fingerprint(load_scene(original))
-            and layer.result_fingerprint == scene_fingerprint(load_scene(edited)))  # fmt: skip

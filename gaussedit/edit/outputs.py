@@ -166,7 +166,7 @@ def finish_run(ctx: EditContext) -> EditResult:
     if ctx.out_dir is not None:
         mesh = prepare_mesh(ctx)  # before any output: a degenerate mesh fails with nothing written
         layer = EditLayer.from_edit(ctx.input_scene, ctx.split.inside_mask, ctx.edited(), edit_recipe(ctx),
-                                    result=final)  # fmt: skip
+                                    result=final, source_fingerprint=ctx.fingerprint)  # fmt: skip
         save_layer(layer, ctx.out_dir / LAYER_FILE)
         if not ctx.layer_only:
             save_scene(final, ctx.out_dir / SCENE_FILE)

@@ -218,7 +218,7 @@ def output_names(ctx: "EditContext", scene: str, before: str, after: str) -> dic
     from gaussedit.run.folder import LAYER_FILE
 
     out = {"scene": scene, "before": before, "after": after, "layer": LAYER_FILE}
-    if getattr(ctx, "layer_only", False):
+    if ctx.layer_only:
         del out["scene"]
     if ctx.config.edit.preview.turntable:
         out["turntable"] = TURNTABLE_FILE

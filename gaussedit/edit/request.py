@@ -75,6 +75,15 @@ class EditRequest:
     recipe: str | None = None
     layer_only: bool = False
 
+    _FLAGS = {"--config": "pipeline", "--roi": "roi", "--prompt": "prompt", "--seed": "seed",
+              "--iterations": "iterations", "--set": "overrides", "--image": "image", "--category": "category",
+              "--resume": "resume", "--up": "up", "--force": "force"}  # fmt: skip
+    """Flag -> the field it sets (for the refusals of flags that do not go together)."""
+
+    def _given(self, *flags: str) -> list[str]:
+        """The ``flags`` whose fields are set (not None, empty or False), in the order given."""
+        return [flag for flag in flags if getattr(self, self._FLAGS[flag])]
+
     def check(self) -> None:
         """Refuse a request whose parts do not go together (one line naming the flags).
 
@@ -84,13 +93,8 @@ class EditRequest:
                 ``--category`` or back.
         """
         if self.recipe:
-            conflicting = [
-                flag for flag, value in (("--config", self.pipeline), ("--roi", self.roi), ("--prompt", self.prompt),
-                                         ("--seed", self.seed), ("--iterations", self.iterations),
-                                         ("--set", self.overrides), ("--image", self.image),
-                                         ("--category", self.category), ("--resume", self.resume), ("--up", self.up))
-                if value
-            ]  # fmt: skip
+            conflicting = self._given("--config", "--roi", "--prompt", "--seed", "--iterations", "--set", "--image",
+                                      "--category", "--resume", "--up")  # fmt: skip
             if conflicting:
                 raise GaussEditError(f"--recipe reruns the edit its layer records; drop {', '.join(conflicting)} (only "
                                      "SCENE, --out, --force and --layer-only may be given)")  # fmt: skip
@@ -99,12 +103,8 @@ class EditRequest:
             return
         if self.resume:
             not_hooks = [item for item in self.overrides if not item.strip().startswith("hooks.")]
-            conflicting = [
-                flag for flag, value in (("--config", self.pipeline), ("--roi", self.roi), ("--prompt", self.prompt),
-                                         ("--seed", self.seed), ("--set", not_hooks), ("--force", self.force),
-                                         ("--image", self.image), ("--category", self.category), ("--up", self.up))
-                if value
-            ]  # fmt: skip
+            conflicting = [*self._given("--config", "--roi", "--prompt", "--seed"), *(["--set"] if not_hooks else []),
+                           *self._given("--force", "--image", "--category", "--up")]  # fmt: skip
             if conflicting:
                 raise GaussEditError(
                     f"--resume continues a run with its stored pipeline; drop {', '.join(conflicting)} "

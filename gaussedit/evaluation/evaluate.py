@@ -199,6 +199,21 @@ def _scene_fingerprint(g: Gaussians) -> str:
     return scene_fingerprint(g)
 
 
+def _run_layer(path: str | os.PathLike[str], original: str, edited: str) -> list[tuple[str, Any]]:
+    """``[(path, layer)]`` when the layer file at ``path`` reads and turns the scene of fingerprint ``original`` into
+    the one of ``edited``; else ``[]``."""
+    from gaussedit.io.layer_file import load_layer
+
+    if not Path(path).is_file():
+        return []
+    try:
+        layer = load_layer(path)
+    except GaussEditError:
+        return []
+    ok = layer.source_fingerprint == original and layer.result_fingerprint == edited
+    return [(os.fspath(path), layer)] if ok else []
+
+
 def render_views(renderer: Renderer, scene: Gaussians, cameras: Cameras) -> Tensor:
     """(C, H, W, 3) float32 renders in [0, 1] of ``scene`` on the white :data:`BACKGROUND`, no gradient."""
     from gaussedit.render import render_gaussians
@@ -303,6 +318,7 @@ def evaluate_scenes(
     turntable_frames: int = 24,
     turntable_size: int = 128,
     layers: Sequence[str | os.PathLike[str]] | None = None,
+    run_layer: str | os.PathLike[str] | None = None,
 ) -> dict[str, Any]:
     """CLIP directional similarity and DINO similarity of an edit, from ``views`` orbit renders of both scenes.
 
@@ -335,6 +351,8 @@ def evaluate_scenes(
         layers: the edit's layer files, in order (applied to ``original`` they give ``edited``): the regions of
             the ``preservation`` figures (:mod:`gaussedit.evaluation.preservation`); without them ``roi`` is the
             region; with neither there are none.
+        run_layer: a layer file to use as ``layers`` when neither ``layers`` nor ``roi`` is given and it was made
+            on ``original`` and gives ``edited`` (``gaussedit eval`` passes the run folder's own); else ignored.
         turntable_frames, turntable_size: frames (>= 1) and pixels (>= 8) of ``turntable.gif`` (the edited scene on
             the same orbit, ``360 / turntable_frames`` degrees per frame).
 
@@ -379,6 +397,9 @@ def evaluate_scenes(
         ref_images = load_reference_image(reference)
     orig_scene, orig_path = _scene(original, "original")
     edit_scene, edit_path = _scene(edited, "edited")
+    fingerprints = (_scene_fingerprint(orig_scene), _scene_fingerprint(edit_scene))
+    if not loaded_layers and roi is None and run_layer is not None:
+        loaded_layers = _run_layer(run_layer, *fingerprints)
     regions = None  # the edited regions, for the preservation figures (docs/evaluation.md)
     if loaded_layers or roi is not None:
         from gaussedit.evaluation.preservation import regions_from_layers, regions_from_roi
@@ -452,8 +473,8 @@ def evaluate_scenes(
 
     report: dict[str, Any] = {
         "format": REPORT_FORMAT,
-        "original": {"path": orig_path, "fingerprint": _scene_fingerprint(orig_scene), "gaussians": len(orig_scene)},
-        "edited": {"path": edit_path, "fingerprint": _scene_fingerprint(edit_scene), "gaussians": len(edit_scene)},
+        "original": {"path": orig_path, "fingerprint": fingerprints[0], "gaussians": len(orig_scene)},
+        "edited": {"path": edit_path, "fingerprint": fingerprints[1], "gaussians": len(edit_scene)},
         "prompts": {"original": prompt_original, "edit": prompt_edit},
         "reference": _describe_reference(ref_path, ref_images),
         "views": {

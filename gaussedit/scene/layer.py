@@ -92,10 +92,11 @@ class EditLayer:
 
     @classmethod
     def from_edit(cls, source: Gaussians, removed: Tensor, added: Gaussians, recipe: dict[str, Any] | None = None,
-                  *, result: Gaussians | None = None) -> EditLayer:  # fmt: skip
+                  *, result: Gaussians | None = None, source_fingerprint: str | None = None) -> EditLayer:  # fmt: skip
         """The layer of an edit that replaced the rows ``removed`` ((N,) bool) of ``source`` by ``added``.
 
-        ``result``: the edited scene when the caller has it (else it is assembled here, for its fingerprint).
+        ``result``: the edited scene when the caller has it (else it is assembled here, for its fingerprint);
+        ``source_fingerprint``: the source's, when the caller has it.
         """
         removed = torch.as_tensor(removed).detach().to("cpu").bool()
         if removed.shape != (len(source),):
@@ -103,9 +104,9 @@ class EditLayer:
                               f"removed rows; got {tuple(removed.shape)}")  # fmt: skip
         rows = torch.nonzero(removed).reshape(-1).to(torch.int64)
         digests = row_digests(source.subset(rows)) if len(rows) else torch.zeros(0, dtype=torch.int64)
-        layer = cls(scene_fingerprint(source), len(source), "", 0, rows, digests, added.detach().to("cpu"),
-                    dict(recipe or {}))  # fmt: skip
-        result = result if result is not None else layer.apply(source, check_result=False)
+        layer = cls(source_fingerprint or scene_fingerprint(source), len(source), "", 0, rows, digests,
+                    added.detach().to("cpu"), dict(recipe or {}))  # fmt: skip
+        result = result if result is not None else layer.assemble(source, ~removed)
         layer.result_fingerprint, layer.result_count = scene_fingerprint(result), len(result)
         return layer
 
@@ -139,8 +140,9 @@ class EditLayer:
         Raises:
             ConfigError: ``scene`` is not the source (without ``rebase``), or the result is not the recorded one.
         """
-        if not rebase or scene_fingerprint(scene) == self.source_fingerprint:
-            self._check_source(scene, label)
+        fingerprint = scene_fingerprint(scene)
+        if not rebase or fingerprint == self.source_fingerprint:
+            self._check_source(scene, fingerprint, label)
             result = self.assemble(scene, ~self.removed_mask())
             if check_result and self.result_fingerprint and scene_fingerprint(result) != self.result_fingerprint:
                 raise ConfigError(f"{label} does not give the scene it recorded on its source (a damaged or edited "
@@ -179,10 +181,11 @@ class EditLayer:
             missing += int(count - len(found))
         return torch.from_numpy(keep), missing
 
-    def _check_source(self, scene: Gaussians, label: str) -> None:
-        if len(scene) != self.source_count or scene_fingerprint(scene) != self.source_fingerprint:
+    def _check_source(self, scene: Gaussians, fingerprint: str, label: str) -> None:
+        """``scene`` (whose fingerprint is ``fingerprint``) is the source, else a one-line ConfigError."""
+        if len(scene) != self.source_count or fingerprint != self.source_fingerprint:
             raise ConfigError(f"{label} was made on a scene of {self.source_count} Gaussians (fingerprint "
-                              f"{self.source_fingerprint[:12]}), not this one of {len(scene)} ({scene_fingerprint(scene)[:12]}); "
+                              f"{self.source_fingerprint[:12]}), not this one of {len(scene)} ({fingerprint[:12]}); "
                               "apply the layers in the order they were made, or pass --rebase")  # fmt: skip
 
 

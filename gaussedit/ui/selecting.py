@@ -87,6 +87,11 @@ class SelectionTool:
     _stack: list[SelectionStep] = field(default_factory=list, repr=False)
     _lock: threading.RLock = field(default_factory=threading.RLock, repr=False)
 
+    def for_scene(self, scene: Gaussians) -> SelectionTool:
+        """A tool with this one's renderer, segmenter and settings on another scene, nothing selected."""
+        return SelectionTool(scene, self.renderer, self.segmenter, up_axis=self.up_axis, size=self.size,
+                             carry_views=self.carry_views)  # fmt: skip
+
     @property
     def mask(self) -> Tensor | None:
         """(N,) bool, the current selection; None before the first step."""

@@ -381,9 +381,7 @@ class UiSession:
         rows are another scene's)."""
         current = self.layers.composed()
         self._means = current.means.detach().to(torch.float64).cpu()
-        tool = self.selecting
-        self.selecting = SelectionTool(current, tool.renderer, tool.segmenter, up_axis=tool.up_axis, size=tool.size,
-                                       carry_views=tool.carry_views)  # fmt: skip
+        self.selecting = self.selecting.for_scene(current)
         self._result = None
         shown = sum(e.visible for e in self.layers.layers)
         self._result_label = f"{shown} of {len(self.layers.layers)} layers" if self.layers.layers else "input scene"

@@ -65,7 +65,7 @@ from gaussedit_onnx.batching import padded, run_in_batches
 from gaussedit_onnx.fingerprint import files_fingerprint
 from gaussedit_onnx.layout import check_external_data
 from gaussedit_onnx.preprocessing import CLIP_PREPROCESSING, DINO_PREPROCESSING, Preprocessing, read_preprocessing
-from gaussedit_onnx.session import OnnxSession, TensorSpec
+from gaussedit_onnx.session import OnnxSession, TensorSpec, run_checked
 
 logger = logging.getLogger(__name__)
 
@@ -221,16 +221,7 @@ def _require_input(session: OnnxSession, name: str, rank: int, meaning: str, lay
 
 def _run(session: OnnxSession, feeds: Mapping[str, Any], output: str) -> Tensor:
     """One onnxruntime call, its errors as one-line ConfigErrors (a graph that cannot take these shapes)."""
-    try:
-        return session.run(feeds, [output])[output]
-    except Exception as exc:
-        if not type(exc).__module__.startswith("onnxruntime"):
-            raise
-        shapes = ", ".join(f"{k} {list(np.shape(v))}" for k, v in feeds.items())
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise ConfigError(
-            f"{session.label} failed on {shapes} ({first[:300]}); check image_size against the export"
-        ) from None
+    return run_checked(session, feeds, [output], "check image_size against the export")[0]
 
 
 def _embeddings(out: Tensor, rows: int, session: OnnxSession, name: str) -> Tensor:

@@ -50,7 +50,7 @@ from gaussedit.registry import BuildContext, ComponentSpec
 from gaussedit.segment.protocol import SegmentPrompt
 from gaussedit_onnx.fingerprint import files_fingerprint
 from gaussedit_onnx.layout import check_external_data
-from gaussedit_onnx.session import OnnxSession, TensorSpec
+from gaussedit_onnx.session import OnnxSession, TensorSpec, run_checked
 
 logger = logging.getLogger(__name__)
 
@@ -68,6 +68,8 @@ PIXEL_STD = (58.395, 57.12, 57.375)
 
 DEFAULT_IMAGE_SIZE = 1024
 """SAM's encoder input size (``ImageEncoderViT.img_size``)."""
+
+_HINT = f"is it a Segment Anything export? {SAM_LAYOUTS}"
 
 LABEL_POSITIVE, LABEL_NEGATIVE, LABEL_BOX_TOP_LEFT, LABEL_BOX_BOTTOM_RIGHT, LABEL_PADDING = 1.0, 0.0, 2.0, 3.0, -1.0
 """SAM's point labels."""
@@ -213,7 +215,8 @@ class SamOnnxSegmenter:
             s = self.image_size
             feed = np.zeros((1, 3, s, s), np.float32)
             feed[0, :, :h, :w] = normalised.transpose(2, 0, 1)
-        embedding = self._run(self.encoder, {self._input.name: feed}, [next(iter(self.encoder.outputs))])[0]
+        output = next(iter(self.encoder.outputs))
+        embedding = run_checked(self.encoder, {self._input.name: feed}, [output], _HINT)[0]
         if embedding.ndim != 4:
             raise ConfigError(f"{self.encoder.label} returned {list(embedding.shape)}; expected a (1, C, h, w) "
                               "image embedding")  # fmt: skip
@@ -249,7 +252,7 @@ class SamOnnxSegmenter:
         names = ["low_res_masks" if low_res else "masks"]
         if "iou_predictions" in self.decoder.outputs:
             names.append("iou_predictions")
-        out = self._run(self.decoder, feeds, names)
+        out = run_checked(self.decoder, feeds, names, _HINT)
         logits = self._pick(out[0], out[1] if len(out) > 1 else None)
         if low_res:
             s = self.image_size
@@ -273,19 +276,6 @@ class SamOnnxSegmenter:
                 raise ConfigError(f"multimask is {index} but {self.decoder.label} returns {k} mask(s); use 'best' "
                                   f"or an index below {k}")  # fmt: skip
         return masks[0, index]
-
-    @staticmethod
-    def _run(session: OnnxSession, feeds: dict, outputs: list[str]) -> list[Tensor]:
-        try:
-            result = session.run(feeds, outputs)
-        except Exception as exc:
-            if not type(exc).__module__.startswith("onnxruntime"):
-                raise
-            shapes = ", ".join(f"{k} {list(np.shape(v))}" for k, v in feeds.items())
-            first = str(exc).strip().splitlines()[0][:300] if str(exc).strip() else type(exc).__name__
-            raise ConfigError(f"{session.label} failed on {shapes} ({first}); is it a Segment Anything export? "
-                              f"{SAM_LAYOUTS}") from None  # fmt: skip
-        return [result[name] for name in outputs]
 
 
 def sam_prompt(prompt: SegmentPrompt) -> tuple[Tensor, Tensor]:

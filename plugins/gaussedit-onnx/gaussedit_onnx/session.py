@@ -220,6 +220,20 @@ class OnnxSession:
         return out
 
 
+def run_checked(session: OnnxSession, feeds: Mapping[str, Any], outputs: Sequence[str], hint: str) -> list[Tensor]:
+    """``session.run(feeds, outputs)`` as a list, in ``outputs``' order; an error of onnxruntime's own (a graph that
+    cannot take these shapes) becomes a one-line ConfigError naming the graph, the feeds' shapes and ``hint``."""
+    try:
+        result = session.run(feeds, outputs)
+    except Exception as exc:
+        if not type(exc).__module__.startswith("onnxruntime"):
+            raise
+        shapes = ", ".join(f"{k} {list(np.shape(v))}" for k, v in feeds.items())
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ConfigError(f"{session.label} failed on {shapes} ({first[:300]}); {hint}") from None
+    return [result[name] for name in outputs]
+
+
 def session_options(config: Any) -> dict[str, Any]:
     """The :class:`OnnxSession` keyword arguments a model config sets: ``providers``, the thread pools,
     ``cpu_mem_arena`` and ``graph_optimization`` (attributes the config lacks keep :class:`OnnxSession`'s
