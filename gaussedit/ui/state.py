@@ -183,6 +183,7 @@ class UiSession:
         from gaussedit.scene.roi import parse_roi
 
         load_edit_config(config.pipeline, list(config.overrides))  # --config and --set checked before anything
+        renderer, segmenter = _selection_components(config)  # --segmenter and its parameters too
         pipeline_file = Path(config.pipeline).expanduser().resolve() if is_pipeline_file(config.pipeline) else None
         workspace = Path(config.workspace).expanduser()
         workspace.mkdir(parents=True, exist_ok=True)
@@ -223,7 +224,7 @@ class UiSession:
         session = cls(config, scene, scene_path.resolve(), allowed, workspace.resolve(), roi,
                       builtin_pipelines())  # fmt: skip
         session._means = scene.means.detach().to(torch.float64).cpu()
-        session.selecting = _selection_tool(config, scene)
+        session.selecting = SelectionTool(scene, renderer, segmenter, up_axis=config.up)
         session.layers = LayerStack(scene)
         return session
 
@@ -611,13 +612,12 @@ class UiSession:
             logger.info("run %s stopped; continue it with: gaussedit edit --resume %s", run.run_dir, run.run_dir)
 
 
-def _selection_tool(config: UiConfig, scene: Gaussians) -> SelectionTool:
-    """The click-selection tool of a session: the fastest CPU renderer and the configured segmenter (a bad
-    ``--segmenter`` or parameter fails here, before the server starts)."""
+def _selection_components(config: UiConfig) -> tuple[object, object]:
+    """(renderer, segmenter) of the click-selection tool: the fastest CPU renderer and the configured segmenter (a
+    bad ``--segmenter`` or parameter fails here, before anything is logged or served)."""
     from gaussedit.registry import Registry
     from gaussedit.select.segmenters import build_segmenter
 
     registry = Registry()
     renderer = registry.create("renderer", "cpu" if "cpu" in registry.names("renderer") else "torch", {})
-    segmenter = build_segmenter(registry, config.segmenter, config.segmenter_params)
-    return SelectionTool(scene, renderer, segmenter, up_axis=config.up)
+    return renderer, build_segmenter(registry, config.segmenter, config.segmenter_params)

@@ -225,3 +225,32 @@ def test_eval_of_a_run_folder_uses_its_own_layer(chain, scene_file, tmp_path):
                  "--prompt-edit", "a red sphere", "--views", "2", "--size", "48", "--out", str(out)]) == 0  # fmt: skip
     report = json.loads((out / "eval.json").read_text())
     assert list(report["preservation"]["regions"]) == [str(run_a / "layer.safetensors")]
+
+
+def _one_line(capsys, argv: list[str]) -> str:
+    capsys.readouterr()
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and captured.out == "", (err, captured.out)
+    return err[0]
+
+
+def test_bad_layers_recipe_and_eval_input_is_one_line_and_writes_nothing(chain, scene_file, tmp_path, capsys):
+    run_a, run_b = chain
+    la, lb = str(run_a / "layer.safetensors"), str(run_b / "layer.safetensors")
+    out = tmp_path / "out.ply"
+    assert "is not one of the LAYERs" in _one_line(capsys, ["layers", "revert", str(scene_file), la, "--drop", lb,
+                                                            "--out", str(out)])  # fmt: skip
+    assert "does not exist" in _one_line(capsys, ["layers", "info", str(tmp_path / "missing.safetensors")])
+    assert "is the input file" in _one_line(capsys, ["layers", "apply", str(scene_file), la, "--out",
+                                                     str(scene_file)])  # fmt: skip
+    assert not out.exists()
+    assert "is not a readable layer file" in _one_line(capsys, ["edit", "--recipe", str(scene_file), "--out",
+                                                            str(tmp_path / "r1")])  # fmt: skip
+    assert "is not the scene the layer was made on" in _one_line(
+        capsys, ["edit", "--recipe", lb, str(scene_file), "--out", str(tmp_path / "r2")])
+    assert "does not exist" in _one_line(capsys, ["eval", str(scene_file), str(run_a / "edited.ply"),
+                                                  "--prompt-original", "a", "--prompt-edit", "b", "--layer",
+                                                  str(tmp_path / "nope.safetensors"), "--out", str(tmp_path / "ev")])  # fmt: skip
+    assert not any((tmp_path / name).exists() for name in ("r1", "r2", "ev"))

@@ -137,3 +137,13 @@ def test_a_run_on_the_selection_edits_only_the_selected_gaussians(session):
     assert name == "workspace/runs/run-0001"
     for field in ("means", "log_scales", "quats", "opacity_logits", "sh_dc"):  # G_n first, bit for bit
         assert torch.equal(getattr(edited, field)[:n_out], getattr(session.scene, field)[untouched]), field
+
+
+def test_an_unknown_segmenter_is_one_line_before_anything_else(tmp_path, capsys):
+    pytest.importorskip("viser", reason="viser is not installed (pip install gaussedit[ui])")
+    from gaussedit.cli.main import main
+
+    assert main(["ui", "--segmenter", "no-such-segmenter", "--workspace", str(tmp_path / "ws")]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and "no-such-segmenter" in err[0] and captured.out == "", (err, captured.out)
